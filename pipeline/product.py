@@ -1,0 +1,104 @@
+"""The product: the seven parts, their CAD files and the assembly specification.
+
+    >>> from pipeline.product import load_assembly
+    >>> spec = load_assembly()
+    >>> spec.parts["gear1"].reference, spec.default_order[0]
+    ('shaft1', 'gear0')
+
+Reads ``assets/cad/assembly.json`` (written by ``assets/cad/generate.py``) into typed objects.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+CAD_DIR = ROOT / "assets" / "cad"
+PART_NAMES = ("baseplate", "shaft1", "shaft2", "gear0", "gear1", "gear2", "gear3")
+
+
+class UnknownPartError(ValueError):
+    """A part name that is not one of :data:`PART_NAMES`."""
+
+
+def check_part(name: str) -> str:
+    if name not in PART_NAMES:
+        raise UnknownPartError(f"unknown part {name!r}; valid parts: {', '.join(PART_NAMES)}")
+    return name
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    name: str
+    reference: str | None  # the part it mounts on (None for the baseplate)
+    T_ref_part: np.ndarray | None  # mounted pose of this part in its reference's frame, (4, 4)
+    teeth: int | None = None
+    meshes_with: str | None = None  # the gear whose teeth this gear's teeth must mesh with
+    rgba: tuple[float, float, float, float] = (0.5, 0.5, 0.5, 1.0)
+
+    @property
+    def urdf(self) -> Path:
+        return CAD_DIR / f"{self.name}.urdf"
+
+    @property
+    def mesh(self) -> Path:
+        return CAD_DIR / f"{self.name}.obj"
+
+
+@dataclass(frozen=True)
+class AssemblySpec:
+    parts: dict[str, PartSpec]
+    default_order: tuple[str, ...]
+    assembly_axis: np.ndarray
+    clearances_m: dict[str, float]
+    gear_module_m: float
+
+    def T_base_part_mounted(self, name: str) -> np.ndarray:
+        """Mounted pose of ``name`` in the baseplate frame (chain of mounted poses)."""
+        T = np.eye(4)
+        while name != "baseplate":
+            spec = self.parts[name]
+            T = spec.T_ref_part @ T
+            name = spec.reference
+        return T
+
+    def check_order(self, order: list[str] | tuple[str, ...]) -> None:
+        """Raise ``ValueError`` unless ``order`` mounts every non-base part once, each after its
+        reference (e.g. a gear before its shaft is refused)."""
+        for name in order:
+            check_part(name)
+        movable = [p for p in PART_NAMES if p != "baseplate"]
+        if sorted(order) != sorted(movable):
+            missing = sorted(set(movable) - set(order))
+            dup = sorted({p for p in order if list(order).count(p) > 1})
+            raise ValueError(f"order must contain each of {', '.join(movable)} once"
+                             + (f"; missing {', '.join(missing)}" if missing else "")
+                             + (f"; repeated {', '.join(dup)}" if dup else ""))
+        placed = {"baseplate"}
+        for name in order:
+            ref = self.parts[name].reference
+            if ref not in placed:
+                raise ValueError(f"order mounts {name} before its reference {ref}")
+            if self.parts[name].meshes_with and self.parts[name].meshes_with not in placed:
+                raise ValueError(f"order mounts {name} before {self.parts[name].meshes_with}, "
+                                 f"which it must mesh with")
+            placed.add(name)
+
+
+@lru_cache(maxsize=4)
+def load_assembly(path: Path | str = CAD_DIR / "assembly.json") -> AssemblySpec:
+    raw = json.loads(Path(path).read_text())
+    parts = {}
+    for name, p in raw["parts"].items():
+        T = None if p.get("T_ref_part") is None else np.array(p["T_ref_part"], dtype=float)
+        parts[name] = PartSpec(name=name, reference=p.get("reference"), T_ref_part=T,
+                               teeth=p.get("teeth"), meshes_with=p.get("meshes_with"),
+                               rgba=tuple(raw.get("colours_rgba", {}).get(name, (0.5, 0.5, 0.5, 1.0))))
+    return AssemblySpec(parts=parts, default_order=tuple(raw["default_order"]),
+                        assembly_axis=np.array(raw["assembly_axis"], float),
+                        clearances_m=dict(raw["clearances_m"]), gear_module_m=float(raw["gear_module_m"]))
