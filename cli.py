@@ -1,0 +1,154 @@
+#!/usr/bin/env python
+"""One-shot assembly from a single RGB-D demonstration — command line.
+
+    python cli.py demo                       # record → learn → execute on built-in defaults
+    python cli.py record --out runs/d0/demo --seed 0
+    python cli.py bench dmp --json runs/bench_dmp.json
+
+Thin by design: parse arguments, call one stage, turn user errors into one line + exit 2.
+
+    demonstration ──► representation ──► imitation ──► reproduction
+    (record)          (replay)            (learn)        (execute)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from pipeline.errors import NotImplementedYet, UserError
+
+PARTS_HELP = "baseplate, shaft1, shaft2, gear0, gear1, gear2, gear3"
+BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line on stderr and exit 2 (no usage dump)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
+        sys.exit(2)
+
+
+def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
+    p.add_argument("--seed", type=int, default=default,
+                   help=f"random seed; the same seed gives the same result (default: {default})")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="cli.py", description=__doc__.split("\n\n")[0].strip(),
+                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                 epilog="Run `python cli.py COMMAND --help` for the options of a command.")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("record", help="simulate one human demonstration and record it (RGB-D at 30 Hz)",
+                       description="Simulate a human hand assembling the product once in the PyBullet cell and "
+                                   "record it: camera.json, colour + 16-bit depth frames, and gt/ (scoring only).")
+    p.add_argument("--out", type=Path, required=True, help="output folder for the recording (e.g. runs/d0/demo)")
+    _seed(p)
+    p.add_argument("--order", default=None,
+                   help="comma-separated moved parts in assembly order (default: the paper's "
+                        "gear0,shaft1,gear1,shaft2,gear2,gear3); parts: " + PARTS_HELP)
+    p.add_argument("--layout", choices=("general", "clutter"), default="general",
+                   help="initial part layout: random non-overlapping (general) or among distractors and "
+                        "occluders (clutter) (default: general)")
+    p.add_argument("--force", action="store_true", help="replace the output folder if it exists and is not empty")
+
+    p = sub.add_parser("replay", help="object-centric representation of a recorded RGB-D video + overlay video",
+                       description="Run detector + 6-DoF tracker over a recording (ours or TUM RGB-D with camera.json) "
+                                   "and write repr/representation.npz and an overlay video.")
+    p.add_argument("demo_dir", type=Path, help="recording folder (ours, or a TUM RGB-D folder with camera.json)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (representation.npz + overlay video)")
+    p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+
+    p = sub.add_parser("learn", help="segment the demo, build the procedure chain and the DMPs → skill.json",
+                       description="Representation (if absent) → kinetic-energy segmentation → procedure chain with "
+                                   "goal and grasp poses → Cartesian DMP / DA-DMP per procedure → skill.json + plots.")
+    p.add_argument("demo_dir", type=Path, help="recording folder")
+    p.add_argument("--out", type=Path, required=True, help="output folder for skill/ (skill.json + plots)")
+    p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+
+    p = sub.add_parser("execute", help="run a learned skill on new random layouts with the simulated UR5",
+                       description="Closed-loop execution (Algorithm 2 of the paper) of skill.json on N new layouts.")
+    p.add_argument("skill_dir", type=Path, help="folder holding skill.json")
+    p.add_argument("--out", type=Path, required=True, help="output folder (execute.json, summary.md)")
+    p.add_argument("--cases", type=int, default=3, help="number of new random layouts (default: 3)")
+    _seed(p)
+    p.add_argument("--scenario", choices=("general", "clutter", "interference"), default="general",
+                   help="layout scenario (default: general)")
+    p.add_argument("--open-loop", action="store_true",
+                   help="the paper's ablation: no re-observation of the part after grasping")
+    p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+
+    p = sub.add_parser("synth", help="domain-randomised synthetic detector dataset (COCO json + images)")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder")
+    p.add_argument("--images", type=int, required=True, help="number of images")
+    _seed(p)
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default: 2)")
+    p.add_argument("--shard", default=None, help="i/n: write only shard i of n (to split one dataset over machines)")
+
+    p = sub.add_parser("train-detector", help="train YOLOX on a synthetic dataset")
+    p.add_argument("dataset", type=Path, help="dataset folder written by `synth`")
+    p.add_argument("--out", type=Path, required=True, help="weights file to write")
+    p.add_argument("--model", choices=("nano", "tiny"), default="nano", help="model size (default: nano)")
+    p.add_argument("--epochs", type=int, default=30, help="training epochs (default: 30)")
+
+    p = sub.add_parser("demo", help="the main job: record → learn → execute on built-in defaults, one summary")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default: runs/demo)")
+
+    p = sub.add_parser("bench", help="run a benchmark: prints a table, writes JSON",
+                       description="Benchmarks of DESIGN.md: " + ", ".join(BENCHES) + ".")
+    p.add_argument("name", choices=BENCHES, help="which benchmark")
+    p.add_argument("--json", type=Path, required=True, dest="json_out", help="where to write the JSON result")
+    _seed(p)
+    return ap
+
+
+# ---------------------------------------------------------------------------- commands
+def _not_yet(what: str, issue: str) -> Callable[[argparse.Namespace], int]:
+    def run(_args: argparse.Namespace) -> int:
+        raise NotImplementedYet(f"{what} is not implemented yet ({issue})")
+    return run
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from pipeline.bench import run_bench
+
+    return run_bench(args.name, args.json_out, seed=args.seed)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from pipeline.demo import run_demo
+
+    return run_demo(args.out)
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "record": _not_yet("record (the simulated cell and the human demonstrator)", "issue 3"),
+    "replay": _not_yet("replay (detector + 6-DoF tracker)", "issues 4 and 5"),
+    "learn": _not_yet("learn (segmentation, procedure chain, DMPs)", "issue 6"),
+    "execute": _not_yet("execute (closed-loop execution on the UR5)", "issue 7"),
+    "synth": _not_yet("synth (synthetic detector data)", "issue 4"),
+    "train-detector": _not_yet("train-detector (YOLOX training)", "issue 4"),
+    "demo": cmd_demo,
+    "bench": cmd_bench,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except UserError as e:
+        sys.stderr.write(f"cli.py {args.command}: error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"cli.py {args.command}: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""The command line: real help for every command, one-line errors with exit 2."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+COMMANDS = ["record", "replay", "learn", "execute", "synth", "train-detector", "demo", "bench"]
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "cli.py"), *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_every_design_command_is_registered():
+    assert set(COMMANDS) <= set(cli.COMMANDS)
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_help_explains_every_option(cmd):
+    parser = cli.build_parser()
+    sub = parser._subparsers._group_actions[0].choices[cmd]
+    for action in sub._actions:
+        if action.dest != "help":
+            assert action.help and len(action.help) > 10, (cmd, action.dest)
+    r = run(cmd, "--help")
+    assert r.returncode == 0 and "usage:" in r.stdout
+
+
+def test_top_level_help_lists_commands():
+    r = run("--help")
+    assert r.returncode == 0
+    for cmd in COMMANDS:
+        assert cmd in r.stdout
+
+
+def test_bad_argument_is_one_line_and_exit_2():
+    r = run("execute", "skill", "--out", "x", "--cases", "many")
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_missing_stage_says_not_implemented_without_traceback(tmp_path):
+    r = run("train-detector", str(tmp_path), "--out", str(tmp_path / "w.pt"))
+    assert r.returncode == 2
+    assert "not implemented yet" in r.stderr and "Traceback" not in r.stderr
