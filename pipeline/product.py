@@ -102,3 +102,27 @@ def load_assembly(path: Path | str = CAD_DIR / "assembly.json") -> AssemblySpec:
     return AssemblySpec(parts=parts, default_order=tuple(raw["default_order"]),
                         assembly_axis=np.array(raw["assembly_axis"], float),
                         clearances_m=dict(raw["clearances_m"]), gear_module_m=float(raw["gear_module_m"]))
+
+
+def meshing_yaw(spec: AssemblySpec, name: str, T_base_mate: np.ndarray) -> float:
+    """Yaw (about the baseplate's Z) at which gear ``name`` meshes with its mating gear, given the
+    mate's actual pose in the baseplate frame, modulo this gear's tooth pitch 2π/z.
+
+    The nominal mounted yaws of assembly.json mesh; if the mate has turned by δ from its nominal
+    yaw, this gear must turn by −δ·z_mate/z (external gears turn opposite, at the tooth ratio).
+    """
+    part = spec.parts[name]
+    if part.meshes_with is None:
+        raise ValueError(f"{name} does not mesh with another gear")
+    mate = spec.parts[part.meshes_with]
+    R_nom_mate = spec.T_base_part_mounted(mate.name)[:3, :3]
+    R_rel = R_nom_mate.T @ np.asarray(T_base_mate, float)[:3, :3]
+    delta = float(np.arctan2(R_rel[1, 0], R_rel[0, 0]))
+    R_nom = spec.T_base_part_mounted(name)[:3, :3]
+    yaw_nom = float(np.arctan2(R_nom[1, 0], R_nom[0, 0]))
+    return (yaw_nom - delta * mate.teeth / part.teeth) % (2 * np.pi / part.teeth)
+
+
+def nearest_congruent(angle: float, base: float, period: float) -> float:
+    """The angle ≡ ``base`` (mod ``period``) nearest to ``angle``."""
+    return base + period * round((angle - base) / period)

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from pipeline import geometry as G
-from pipeline.product import CAD_DIR, PART_NAMES, load_assembly
+from pipeline.product import CAD_DIR, PART_NAMES, load_assembly, meshing_yaw
 from pipeline.sim.bullet import get_base_T, load_urdf_at
 
 SPEC = load_assembly()
@@ -100,12 +100,10 @@ def _drop_sequence(half_pitch_part: str | None = None) -> dict[str, tuple[float,
             T_target = get_base_T(ids[part.reference], cid) @ part.T_ref_part
             if part.meshes_with:
                 # The meshing phase follows the mating gear as it actually settled (it may have
-                # turned a little on its shaft): turned by δ, this gear turns by −δ·z_mate/z.
-                mate = SPEC.parts[part.meshes_with]
-                T_mate_nominal = get_base_T(ids["baseplate"], cid) @ SPEC.T_base_part_mounted(mate.name)
-                R_rel = T_mate_nominal[:3, :3].T @ get_base_T(ids[mate.name], cid)[:3, :3]
-                delta = math.atan2(R_rel[1, 0], R_rel[0, 0])
-                T_target = T_target @ G.make_T(G.rot_z(-delta * mate.teeth / part.teeth), np.zeros(3))
+                # turned a little on its shaft).
+                T_base = get_base_T(ids["baseplate"], cid)
+                yaw = meshing_yaw(SPEC, name, G.invert(T_base) @ get_base_T(ids[part.meshes_with], cid))
+                T_target[:3, :3] = T_base[:3, :3] @ G.rot_z(yaw)
             T0 = T_target.copy()
             if name == half_pitch_part:
                 T0 = T0 @ G.make_T(G.rot_z(math.pi / part.teeth), np.zeros(3))
