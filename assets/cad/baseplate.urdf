@@ -13,58 +13,34 @@
       <material name="baseplate_colour"><color rgba="0.550 0.580 0.620 1.000"/></material>
     </visual>
     <collision><origin xyz="0.0000000 0.0000000 0.0010000" rpy="0 0 0.000000000"/><geometry><box size="0.2000000 0.1500000 0.0020000"/></geometry></collision>
-    <collision><origin xyz="0.0035943 -0.0200000 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0033015 -0.0177756 0.0070000" rpy="0 0 0.261799388"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0024429 -0.0157029 0.0070000" rpy="0 0 0.523598776"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0010771 -0.0139229 0.0070000" rpy="0 0 0.785398163"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0007029 -0.0125571 0.0070000" rpy="0 0 1.047197551"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0027756 -0.0116985 0.0070000" rpy="0 0 1.308996939"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0050000 -0.0114057 0.0070000" rpy="0 0 1.570796327"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0072244 -0.0116985 0.0070000" rpy="0 0 1.832595715"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0092971 -0.0125571 0.0070000" rpy="0 0 2.094395102"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0110771 -0.0139229 0.0070000" rpy="0 0 2.356194490"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0124429 -0.0157029 0.0070000" rpy="0 0 2.617993878"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0133015 -0.0177756 0.0070000" rpy="0 0 2.879793266"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0135943 -0.0200000 0.0070000" rpy="0 0 3.141592654"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0133015 -0.0222244 0.0070000" rpy="0 0 3.403392041"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0124429 -0.0242971 0.0070000" rpy="0 0 3.665191429"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0110771 -0.0260771 0.0070000" rpy="0 0 3.926990817"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0092971 -0.0274429 0.0070000" rpy="0 0 4.188790205"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0072244 -0.0283015 0.0070000" rpy="0 0 4.450589593"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0050000 -0.0285943 0.0070000" rpy="0 0 4.712388980"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0027756 -0.0283015 0.0070000" rpy="0 0 4.974188368"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0007029 -0.0274429 0.0070000" rpy="0 0 5.235987756"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0010771 -0.0260771 0.0070000" rpy="0 0 5.497787144"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0024429 -0.0242971 0.0070000" rpy="0 0 5.759586532"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0033015 -0.0222244 0.0070000" rpy="0 0 6.021385919"/><geometry><box size="0.0047886 0.0028934 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0035930 -0.0200000 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0024418 -0.0157035 0.0070000" rpy="0 0 0.523598776"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0007035 -0.0125582 0.0070000" rpy="0 0 1.047197551"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0050000 -0.0114070 0.0070000" rpy="0 0 1.570796327"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0092965 -0.0125582 0.0070000" rpy="0 0 2.094395102"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0124418 -0.0157035 0.0070000" rpy="0 0 2.617993878"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0135930 -0.0200000 0.0070000" rpy="0 0 3.141592654"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0124418 -0.0242965 0.0070000" rpy="0 0 3.665191429"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0092965 -0.0274418 0.0070000" rpy="0 0 4.188790205"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0050000 -0.0285930 0.0070000" rpy="0 0 4.712388980"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0007035 -0.0274418 0.0070000" rpy="0 0 5.235987756"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0024418 -0.0242965 0.0070000" rpy="0 0 5.759586532"/><geometry><box size="0.0047860 0.0058874 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0050000 -0.0299500 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0244000 0.0045000 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0050000 -0.0100500 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0244000 0.0045000 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0149500 -0.0200000 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0045000 0.0154000 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0049500 -0.0200000 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0045000 0.0154000 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0431036 0.0121394 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0427696 0.0146762 0.0070000" rpy="0 0 0.261799388"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0417905 0.0170401 0.0070000" rpy="0 0 0.523598776"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0402329 0.0190700 0.0070000" rpy="0 0 0.785398163"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0382029 0.0206276 0.0070000" rpy="0 0 1.047197551"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0358390 0.0216068 0.0070000" rpy="0 0 1.308996939"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0333022 0.0219408 0.0070000" rpy="0 0 1.570796327"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0307654 0.0216068 0.0070000" rpy="0 0 1.832595715"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0284015 0.0206276 0.0070000" rpy="0 0 2.094395102"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0263716 0.0190700 0.0070000" rpy="0 0 2.356194490"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0248140 0.0170401 0.0070000" rpy="0 0 2.617993878"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0238348 0.0146762 0.0070000" rpy="0 0 2.879793266"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0235008 0.0121394 0.0070000" rpy="0 0 3.141592654"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0238348 0.0096026 0.0070000" rpy="0 0 3.403392041"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0248140 0.0072387 0.0070000" rpy="0 0 3.665191429"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0263716 0.0052087 0.0070000" rpy="0 0 3.926990817"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0284015 0.0036511 0.0070000" rpy="0 0 4.188790205"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0307654 0.0026720 0.0070000" rpy="0 0 4.450589593"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0333022 0.0023380 0.0070000" rpy="0 0 4.712388980"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0358390 0.0026720 0.0070000" rpy="0 0 4.974188368"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0382029 0.0036511 0.0070000" rpy="0 0 5.235987756"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0402329 0.0052087 0.0070000" rpy="0 0 5.497787144"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0417905 0.0072387 0.0070000" rpy="0 0 5.759586532"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0427696 0.0096026 0.0070000" rpy="0 0 6.021385919"/><geometry><box size="0.0052028 0.0032657 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0431023 0.0121394 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0417894 0.0170394 0.0070000" rpy="0 0 0.523598776"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0382023 0.0206265 0.0070000" rpy="0 0 1.047197551"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0333022 0.0219395 0.0070000" rpy="0 0 1.570796327"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0284022 0.0206265 0.0070000" rpy="0 0 2.094395102"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0248151 0.0170394 0.0070000" rpy="0 0 2.617993878"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0235021 0.0121394 0.0070000" rpy="0 0 3.141592654"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0248151 0.0072393 0.0070000" rpy="0 0 3.665191429"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0284022 0.0036522 0.0070000" rpy="0 0 4.188790205"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0333022 0.0023393 0.0070000" rpy="0 0 4.712388980"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0382023 0.0036522 0.0070000" rpy="0 0 5.235987756"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0417894 0.0072393 0.0070000" rpy="0 0 5.759586532"/><geometry><box size="0.0052003 0.0066453 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0333022 0.0011894 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0264000 0.0045000 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0333022 0.0230894 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0264000 0.0045000 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0223522 0.0121394 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0045000 0.0174000 0.0100000"/></geometry></collision>
@@ -76,17 +52,11 @@
     <collision><origin xyz="0.0333022 -0.0380303 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0264000 0.0739394 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0333022 0.0501697 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0264000 0.0496606 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0732511 0.0000000 0.0070000" rpy="0 0 0.000000000"/><geometry><box size="0.0534978 0.1500000 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 0.000000000"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 0.261799388"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 0.523598776"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 0.785398163"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 1.047197551"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 1.308996939"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 1.570796327"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 1.832595715"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 2.094395102"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 2.356194490"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 2.617993878"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
-    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 2.879793266"/><geometry><box size="0.0118973 0.0015663 0.0150000"/></geometry></collision>
+    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 0.000000000"/><geometry><box size="0.0115911 0.0031058 0.0150000"/></geometry></collision>
+    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 0.523598776"/><geometry><box size="0.0115911 0.0031058 0.0150000"/></geometry></collision>
+    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 1.047197551"/><geometry><box size="0.0115911 0.0031058 0.0150000"/></geometry></collision>
+    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 1.570796327"/><geometry><box size="0.0115911 0.0031058 0.0150000"/></geometry></collision>
+    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 2.094395102"/><geometry><box size="0.0115911 0.0031058 0.0150000"/></geometry></collision>
+    <collision><origin xyz="-0.0550000 -0.0200000 0.0195000" rpy="0 0 2.617993878"/><geometry><box size="0.0115911 0.0031058 0.0150000"/></geometry></collision>
   </link>
 </robot>

@@ -12,89 +12,77 @@
       <geometry><mesh filename="gear0.obj" scale="1 1 1"/></geometry>
       <material name="gear0_colour"><color rgba="0.850 0.150 0.150 1.000"/></material>
     </visual>
-    <collision><origin xyz="0.0167824 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0162105 0.0043436 0.0050000" rpy="0 0 0.261799388"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0145340 0.0083912 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0118669 0.0118669 0.0050000" rpy="0 0 0.785398163"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0083912 0.0145340 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0043436 0.0162105 0.0050000" rpy="0 0 1.308996939"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0167824 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0043436 0.0162105 0.0050000" rpy="0 0 1.832595715"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0083912 0.0145340 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0118669 0.0118669 0.0050000" rpy="0 0 2.356194490"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0145340 0.0083912 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0162105 0.0043436 0.0050000" rpy="0 0 2.879793266"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0167824 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0162105 -0.0043436 0.0050000" rpy="0 0 3.403392041"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0145340 -0.0083912 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0118669 -0.0118669 0.0050000" rpy="0 0 3.926990817"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0083912 -0.0145340 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0043436 -0.0162105 0.0050000" rpy="0 0 4.450589593"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0000000 -0.0167824 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0043436 -0.0162105 0.0050000" rpy="0 0 4.974188368"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0083912 -0.0145340 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0118669 -0.0118669 0.0050000" rpy="0 0 5.497787144"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0145340 -0.0083912 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0162105 -0.0043436 0.0050000" rpy="0 0 6.021385919"/><geometry><box size="0.0209647 0.0071789 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0284324 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0164315 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0142301 0.0082157 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0082157 0.0142301 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0164315 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0082157 0.0142301 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0142301 0.0082157 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0164315 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0142301 -0.0082157 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0082157 -0.0142301 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0164315 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0082157 -0.0142301 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0142301 -0.0082157 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0202630 0.0142350 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0280815 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0310000 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0278111 0.0059114 0.0050000" rpy="0 0 0.209439510"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0274678 0.0058385 0.0050000" rpy="0 0 0.209439510"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0303226 0.0064453 0.0050000" rpy="0 0 0.209439510"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0259743 0.0115645 0.0050000" rpy="0 0 0.418879020"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0256537 0.0114218 0.0050000" rpy="0 0 0.418879020"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0283199 0.0126088 0.0050000" rpy="0 0 0.418879020"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0230023 0.0167121 0.0050000" rpy="0 0 0.628318531"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0227184 0.0165059 0.0050000" rpy="0 0 0.628318531"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0250795 0.0182213 0.0050000" rpy="0 0 0.628318531"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0190250 0.0211294 0.0050000" rpy="0 0 0.837758041"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0187902 0.0208686 0.0050000" rpy="0 0 0.837758041"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0207430 0.0230375 0.0050000" rpy="0 0 0.837758041"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0142162 0.0246232 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0140407 0.0243193 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0155000 0.0268468 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0087861 0.0270408 0.0050000" rpy="0 0 1.256637061"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0086777 0.0267071 0.0050000" rpy="0 0 1.256637061"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0095795 0.0294828 0.0050000" rpy="0 0 1.256637061"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0029720 0.0282766 0.0050000" rpy="0 0 1.466076572"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0029353 0.0279276 0.0050000" rpy="0 0 1.466076572"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0032404 0.0308302 0.0050000" rpy="0 0 1.466076572"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0029720 0.0282766 0.0050000" rpy="0 0 1.675516082"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0029353 0.0279276 0.0050000" rpy="0 0 1.675516082"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0032404 0.0308302 0.0050000" rpy="0 0 1.675516082"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0087861 0.0270408 0.0050000" rpy="0 0 1.884955592"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0086777 0.0267071 0.0050000" rpy="0 0 1.884955592"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0095795 0.0294828 0.0050000" rpy="0 0 1.884955592"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0142162 0.0246232 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0140407 0.0243193 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0155000 0.0268468 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0190250 0.0211294 0.0050000" rpy="0 0 2.303834613"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0187902 0.0208686 0.0050000" rpy="0 0 2.303834613"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0207430 0.0230375 0.0050000" rpy="0 0 2.303834613"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0230023 0.0167121 0.0050000" rpy="0 0 2.513274123"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0227184 0.0165059 0.0050000" rpy="0 0 2.513274123"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0250795 0.0182213 0.0050000" rpy="0 0 2.513274123"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0259743 0.0115645 0.0050000" rpy="0 0 2.722713633"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0256537 0.0114218 0.0050000" rpy="0 0 2.722713633"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0283199 0.0126088 0.0050000" rpy="0 0 2.722713633"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0278111 0.0059114 0.0050000" rpy="0 0 2.932153143"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0274678 0.0058385 0.0050000" rpy="0 0 2.932153143"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0303226 0.0064453 0.0050000" rpy="0 0 2.932153143"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0284324 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0280815 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0310000 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0278111 -0.0059114 0.0050000" rpy="0 0 3.351032164"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0274678 -0.0058385 0.0050000" rpy="0 0 3.351032164"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0303226 -0.0064453 0.0050000" rpy="0 0 3.351032164"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0259743 -0.0115645 0.0050000" rpy="0 0 3.560471674"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0256537 -0.0114218 0.0050000" rpy="0 0 3.560471674"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0283199 -0.0126088 0.0050000" rpy="0 0 3.560471674"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0230023 -0.0167121 0.0050000" rpy="0 0 3.769911184"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0227184 -0.0165059 0.0050000" rpy="0 0 3.769911184"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0250795 -0.0182213 0.0050000" rpy="0 0 3.769911184"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0190250 -0.0211294 0.0050000" rpy="0 0 3.979350695"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0187902 -0.0208686 0.0050000" rpy="0 0 3.979350695"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0207430 -0.0230375 0.0050000" rpy="0 0 3.979350695"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0142162 -0.0246232 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0140407 -0.0243193 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0155000 -0.0268468 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0087861 -0.0270408 0.0050000" rpy="0 0 4.398229715"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0086777 -0.0267071 0.0050000" rpy="0 0 4.398229715"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0095795 -0.0294828 0.0050000" rpy="0 0 4.398229715"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0029720 -0.0282766 0.0050000" rpy="0 0 4.607669225"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0029353 -0.0279276 0.0050000" rpy="0 0 4.607669225"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0032404 -0.0308302 0.0050000" rpy="0 0 4.607669225"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0029720 -0.0282766 0.0050000" rpy="0 0 4.817108736"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0029353 -0.0279276 0.0050000" rpy="0 0 4.817108736"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0032404 -0.0308302 0.0050000" rpy="0 0 4.817108736"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0087861 -0.0270408 0.0050000" rpy="0 0 5.026548246"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0086777 -0.0267071 0.0050000" rpy="0 0 5.026548246"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0095795 -0.0294828 0.0050000" rpy="0 0 5.026548246"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0142162 -0.0246232 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0140407 -0.0243193 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0155000 -0.0268468 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0190250 -0.0211294 0.0050000" rpy="0 0 5.445427266"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0187902 -0.0208686 0.0050000" rpy="0 0 5.445427266"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0207430 -0.0230375 0.0050000" rpy="0 0 5.445427266"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0230023 -0.0167121 0.0050000" rpy="0 0 5.654866776"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0227184 -0.0165059 0.0050000" rpy="0 0 5.654866776"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0250795 -0.0182213 0.0050000" rpy="0 0 5.654866776"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0259743 -0.0115645 0.0050000" rpy="0 0 5.864306287"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0256537 -0.0114218 0.0050000" rpy="0 0 5.864306287"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0283199 -0.0126088 0.0050000" rpy="0 0 5.864306287"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0278111 -0.0059114 0.0050000" rpy="0 0 6.073745797"/><geometry><box size="0.0031353 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0274678 -0.0058385 0.0050000" rpy="0 0 6.073745797"/><geometry><box size="0.0038370 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0303226 -0.0064453 0.0050000" rpy="0 0 6.073745797"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
   </link>
 </robot>

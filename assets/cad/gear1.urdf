@@ -12,69 +12,57 @@
       <geometry><mesh filename="gear1.obj" scale="1 1 1"/></geometry>
       <material name="gear1_colour"><color rgba="0.150 0.700 0.250 1.000"/></material>
     </visual>
-    <collision><origin xyz="0.0118251 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0114222 0.0030606 0.0050000" rpy="0 0 0.261799388"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0102409 0.0059126 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0083616 0.0083616 0.0050000" rpy="0 0 0.785398163"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0059126 0.0102409 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0030606 0.0114222 0.0050000" rpy="0 0 1.308996939"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0118251 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0030606 0.0114222 0.0050000" rpy="0 0 1.832595715"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0059126 0.0102409 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0083616 0.0083616 0.0050000" rpy="0 0 2.356194490"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0102409 0.0059126 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0114222 0.0030606 0.0050000" rpy="0 0 2.879793266"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0118251 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0114222 -0.0030606 0.0050000" rpy="0 0 3.403392041"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0102409 -0.0059126 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0083616 -0.0083616 0.0050000" rpy="0 0 3.926990817"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0059126 -0.0102409 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0030606 -0.0114222 0.0050000" rpy="0 0 4.450589593"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0000000 -0.0118251 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0030606 -0.0114222 0.0050000" rpy="0 0 4.974188368"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0059126 -0.0102409 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0083616 -0.0083616 0.0050000" rpy="0 0 5.497787144"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0102409 -0.0059126 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0114222 -0.0030606 0.0050000" rpy="0 0 6.021385919"/><geometry><box size="0.0110503 0.0045684 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0184751 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0116019 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0100475 0.0058009 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0058009 0.0100475 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0116019 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0058009 0.0100475 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0100475 0.0058009 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0116019 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0100475 -0.0058009 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0058009 -0.0100475 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0116019 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0058009 -0.0100475 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0100475 -0.0058009 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0106037 0.0090587 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0182519 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0210000 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0175709 0.0057091 0.0050000" rpy="0 0 0.314159265"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0173585 0.0056401 0.0050000" rpy="0 0 0.314159265"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0199722 0.0064894 0.0050000" rpy="0 0 0.314159265"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0149467 0.0108594 0.0050000" rpy="0 0 0.628318531"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0147661 0.0107282 0.0050000" rpy="0 0 0.628318531"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0169894 0.0123435 0.0050000" rpy="0 0 0.628318531"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0108594 0.0149467 0.0050000" rpy="0 0 0.942477796"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0107282 0.0147661 0.0050000" rpy="0 0 0.942477796"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0123435 0.0169894 0.0050000" rpy="0 0 0.942477796"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0057091 0.0175709 0.0050000" rpy="0 0 1.256637061"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0056401 0.0173585 0.0050000" rpy="0 0 1.256637061"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0064894 0.0199722 0.0050000" rpy="0 0 1.256637061"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0184751 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0182519 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0000000 0.0210000 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0057091 0.0175709 0.0050000" rpy="0 0 1.884955592"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0056401 0.0173585 0.0050000" rpy="0 0 1.884955592"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0064894 0.0199722 0.0050000" rpy="0 0 1.884955592"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0108594 0.0149467 0.0050000" rpy="0 0 2.199114858"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0107282 0.0147661 0.0050000" rpy="0 0 2.199114858"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0123435 0.0169894 0.0050000" rpy="0 0 2.199114858"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0149467 0.0108594 0.0050000" rpy="0 0 2.513274123"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0147661 0.0107282 0.0050000" rpy="0 0 2.513274123"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0169894 0.0123435 0.0050000" rpy="0 0 2.513274123"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0175709 0.0057091 0.0050000" rpy="0 0 2.827433388"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0173585 0.0056401 0.0050000" rpy="0 0 2.827433388"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0199722 0.0064894 0.0050000" rpy="0 0 2.827433388"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0184751 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0182519 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0210000 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0175709 -0.0057091 0.0050000" rpy="0 0 3.455751919"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0173585 -0.0056401 0.0050000" rpy="0 0 3.455751919"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0199722 -0.0064894 0.0050000" rpy="0 0 3.455751919"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0149467 -0.0108594 0.0050000" rpy="0 0 3.769911184"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0147661 -0.0107282 0.0050000" rpy="0 0 3.769911184"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0169894 -0.0123435 0.0050000" rpy="0 0 3.769911184"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0108594 -0.0149467 0.0050000" rpy="0 0 4.084070450"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0107282 -0.0147661 0.0050000" rpy="0 0 4.084070450"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0123435 -0.0169894 0.0050000" rpy="0 0 4.084070450"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0057091 -0.0175709 0.0050000" rpy="0 0 4.398229715"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0056401 -0.0173585 0.0050000" rpy="0 0 4.398229715"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0064894 -0.0199722 0.0050000" rpy="0 0 4.398229715"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0000000 -0.0184751 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0182519 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0000000 -0.0210000 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0057091 -0.0175709 0.0050000" rpy="0 0 5.026548246"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0056401 -0.0173585 0.0050000" rpy="0 0 5.026548246"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0064894 -0.0199722 0.0050000" rpy="0 0 5.026548246"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0108594 -0.0149467 0.0050000" rpy="0 0 5.340707511"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0107282 -0.0147661 0.0050000" rpy="0 0 5.340707511"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0123435 -0.0169894 0.0050000" rpy="0 0 5.340707511"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0149467 -0.0108594 0.0050000" rpy="0 0 5.654866776"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0147661 -0.0107282 0.0050000" rpy="0 0 5.654866776"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0169894 -0.0123435 0.0050000" rpy="0 0 5.654866776"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0175709 -0.0057091 0.0050000" rpy="0 0 5.969026042"/><geometry><box size="0.0030497 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0173585 -0.0056401 0.0050000" rpy="0 0 5.969026042"/><geometry><box size="0.0034963 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0199722 -0.0064894 0.0050000" rpy="0 0 5.969026042"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
   </link>
 </robot>

@@ -12,77 +12,65 @@
       <geometry><mesh filename="gear3.obj" scale="1 1 1"/></geometry>
       <material name="gear3_colour"><color rgba="0.950 0.850 0.100 1.000"/></material>
     </visual>
-    <collision><origin xyz="0.0143080 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0138205 0.0037032 0.0050000" rpy="0 0 0.261799388"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0123911 0.0071540 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0101173 0.0101173 0.0050000" rpy="0 0 0.785398163"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0071540 0.0123911 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0037032 0.0138205 0.0050000" rpy="0 0 1.308996939"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0143080 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0037032 0.0138205 0.0050000" rpy="0 0 1.832595715"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0071540 0.0123911 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0101173 0.0101173 0.0050000" rpy="0 0 2.356194490"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0123911 0.0071540 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0138205 0.0037032 0.0050000" rpy="0 0 2.879793266"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0143080 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0138205 -0.0037032 0.0050000" rpy="0 0 3.403392041"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0123911 -0.0071540 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0101173 -0.0101173 0.0050000" rpy="0 0 3.926990817"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0071540 -0.0123911 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0037032 -0.0138205 0.0050000" rpy="0 0 4.450589593"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0000000 -0.0143080 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0037032 -0.0138205 0.0050000" rpy="0 0 4.974188368"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0071540 -0.0123911 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0101173 -0.0101173 0.0050000" rpy="0 0 5.497787144"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0123911 -0.0071540 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0138205 -0.0037032 0.0050000" rpy="0 0 6.021385919"/><geometry><box size="0.0140161 0.0056126 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0224580 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0140337 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0121535 0.0070169 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0070169 0.0121535 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0140337 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0070169 0.0121535 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0121535 0.0070169 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0140337 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0121535 -0.0070169 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0070169 -0.0121535 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0140337 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0070169 -0.0121535 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0121535 -0.0070169 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0134674 0.0111292 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0221837 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0250000 0.0000000 0.0050000" rpy="0 0 0.000000000"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0216928 0.0058126 0.0050000" rpy="0 0 0.261799388"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0214278 0.0057416 0.0050000" rpy="0 0 0.261799388"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0241481 0.0064705 0.0050000" rpy="0 0 0.261799388"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0194492 0.0112290 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0192117 0.0110919 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0216506 0.0125000 0.0050000" rpy="0 0 0.523598776"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0158802 0.0158802 0.0050000" rpy="0 0 0.785398163"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0156862 0.0156862 0.0050000" rpy="0 0 0.785398163"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0176777 0.0176777 0.0050000" rpy="0 0 0.785398163"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0112290 0.0194492 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0110919 0.0192117 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0125000 0.0216506 0.0050000" rpy="0 0 1.047197551"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0058126 0.0216928 0.0050000" rpy="0 0 1.308996939"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0057416 0.0214278 0.0050000" rpy="0 0 1.308996939"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0064705 0.0241481 0.0050000" rpy="0 0 1.308996939"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0224580 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0221837 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0000000 0.0250000 0.0050000" rpy="0 0 1.570796327"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0058126 0.0216928 0.0050000" rpy="0 0 1.832595715"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0057416 0.0214278 0.0050000" rpy="0 0 1.832595715"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0064705 0.0241481 0.0050000" rpy="0 0 1.832595715"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0112290 0.0194492 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0110919 0.0192117 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0125000 0.0216506 0.0050000" rpy="0 0 2.094395102"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0158802 0.0158802 0.0050000" rpy="0 0 2.356194490"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0156862 0.0156862 0.0050000" rpy="0 0 2.356194490"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0176777 0.0176777 0.0050000" rpy="0 0 2.356194490"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0194492 0.0112290 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0192117 0.0110919 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0216506 0.0125000 0.0050000" rpy="0 0 2.617993878"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0216928 0.0058126 0.0050000" rpy="0 0 2.879793266"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0214278 0.0057416 0.0050000" rpy="0 0 2.879793266"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0241481 0.0064705 0.0050000" rpy="0 0 2.879793266"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0224580 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0221837 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0250000 0.0000000 0.0050000" rpy="0 0 3.141592654"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0216928 -0.0058126 0.0050000" rpy="0 0 3.403392041"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0214278 -0.0057416 0.0050000" rpy="0 0 3.403392041"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0241481 -0.0064705 0.0050000" rpy="0 0 3.403392041"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0194492 -0.0112290 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0192117 -0.0110919 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0216506 -0.0125000 0.0050000" rpy="0 0 3.665191429"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0158802 -0.0158802 0.0050000" rpy="0 0 3.926990817"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0156862 -0.0156862 0.0050000" rpy="0 0 3.926990817"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0176777 -0.0176777 0.0050000" rpy="0 0 3.926990817"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0112290 -0.0194492 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0110919 -0.0192117 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0125000 -0.0216506 0.0050000" rpy="0 0 4.188790205"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0058126 -0.0216928 0.0050000" rpy="0 0 4.450589593"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0057416 -0.0214278 0.0050000" rpy="0 0 4.450589593"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0064705 -0.0241481 0.0050000" rpy="0 0 4.450589593"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="-0.0000000 -0.0224580 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0221837 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="-0.0000000 -0.0250000 0.0050000" rpy="0 0 4.712388980"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0058126 -0.0216928 0.0050000" rpy="0 0 4.974188368"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0057416 -0.0214278 0.0050000" rpy="0 0 4.974188368"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0064705 -0.0241481 0.0050000" rpy="0 0 4.974188368"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0112290 -0.0194492 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0110919 -0.0192117 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0125000 -0.0216506 0.0050000" rpy="0 0 5.235987756"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0158802 -0.0158802 0.0050000" rpy="0 0 5.497787144"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0156862 -0.0156862 0.0050000" rpy="0 0 5.497787144"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0176777 -0.0176777 0.0050000" rpy="0 0 5.497787144"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0194492 -0.0112290 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0192117 -0.0110919 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0216506 -0.0125000 0.0050000" rpy="0 0 5.759586532"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
-    <collision><origin xyz="0.0216928 -0.0058126 0.0050000" rpy="0 0 6.021385919"/><geometry><box size="0.0030839 0.0028416 0.0100000"/></geometry></collision>
+    <collision><origin xyz="0.0214278 -0.0057416 0.0050000" rpy="0 0 6.021385919"/><geometry><box size="0.0036326 0.0028416 0.0100000"/></geometry></collision>
     <collision><origin xyz="0.0241481 -0.0064705 0.0050000" rpy="0 0 6.021385919"/><geometry><box size="0.0020000 0.0013857 0.0100000"/></geometry></collision>
   </link>
 </robot>

@@ -16,7 +16,7 @@ Why primitives: PyBullet gives every convex-hull mesh a 1 mm collision margin th
 0.5 mm bore clearance then sits on top of its peg), while boxes and cylinders collide at their
 true size (measured within 0.03 mm); URDF cylinders also become margin-padded hulls. So all
 collision is boxes: bores and holes are rings of tangential boxes, teeth are two stacked boxes
-inscribed in the trapezoidal tooth, shafts and the peg are 24-gon prisms made of 12 boxes.
+inscribed in the trapezoidal tooth, shafts and the peg are 12-gon prisms made of 6 boxes.
 and ``assembly.json`` (mounting tree, mounted poses, clearances, default order).
 
 Clearances (documented in assembly.json too):
@@ -60,7 +60,8 @@ CENTRE_DISTANCE = 0.5 * MODULE * (TEETH["gear0"] + TEETH["gear1"])  # 50 mm, als
 SHAFT2_ANGLE = math.radians(40.0)  # direction shaft1 → shaft2 in the plate frame
 DENSITY = dict(aluminium=2700.0, steel=7850.0, pom=1410.0)
 ARC_SEGMENTS = 48  # polygon segments of a full circle (visual meshes)
-BORE_WEDGES = 24  # boxes in the ring around a bore or hole
+BORE_WEDGES = 12  # boxes in the ring around a bore or hole (a 12-gon circumscribing the circle)
+SHAFT_SIDES = 12  # shafts and the peg are 12-gon prisms (6 boxes)
 
 COLOURS = {  # distinct plain colours (RGBA), chosen far apart in hue for detection and tracking
     "baseplate": (0.55, 0.58, 0.62, 1.0),
@@ -196,7 +197,8 @@ def _gear(name: str) -> PartGeometry:
     visual = _prism(profile, 0.0, GEAR_THICKNESS)
     # Collision: a ring of boxes for the body, and two stacked boxes per tooth inscribed in the
     # trapezoid (full thickness at the pitch circle below it, tip thickness above it), so the
-    # collision tooth is never fatter than the visual one and the backlash is kept.
+    # collision tooth is never fatter than the visual one and the backlash is kept. (One narrow box
+    # per tooth was tried: tips then slide off each other and a gear half a pitch off seats.)
     collision = _ring_of_boxes((0.0, 0.0), r_bore, r_f, 0.0, GEAR_THICKNESS, BORE_WEDGES)
     r_a = r_p + MODULE
     r_in = r_f * math.cos(math.pi / BORE_WEDGES) - 0.2 * MODULE
@@ -206,6 +208,8 @@ def _gear(name: str) -> PartGeometry:
         phi = 2 * math.pi * k / z
         for ra, rb, width in ((r_in, r_p, s_pitch), (r_p, r_a, s_tip)):
             rc = 0.5 * (ra + rb)
+            # Full-height teeth: with teeth lifted off the bottom face (2x faster stepping) the gear
+            # spins too freely on the plate and a half-pitch-off mate slides in (measured).
             collision.append(Primitive("box", (rb - ra, width, GEAR_THICKNESS),
                                        (rc * math.cos(phi), rc * math.sin(phi), 0.5 * GEAR_THICKNESS), phi))
     return PartGeometry(name, visual, collision, "pom" if name == "gear3" else "aluminium")
@@ -215,7 +219,7 @@ def _shaft(name: str) -> PartGeometry:
     spec = SHAFT1 if name == "shaft1" else SHAFT2
     r = 0.5 * spec["diameter"]
     mesh = _cylinder(r, 0.0, spec["length"])
-    prims = _solid_polygon_prism((0.0, 0.0), r, 0.0, spec["length"], BORE_WEDGES)
+    prims = _solid_polygon_prism((0.0, 0.0), r, 0.0, spec["length"], SHAFT_SIDES)
     return PartGeometry(name, mesh, prims, "steel")
 
 
@@ -247,7 +251,7 @@ def _baseplate() -> PartGeometry:
                    _box(x - a, y - b, x - b, y + b, z_hole, th), _box(x + b, y - b, x + a, y + b, z_hole, th)]
         squares.append((x - a, y - a, x + a, y + a))
     pieces += [_box(*rc, z_hole, th) for rc in _rectangles_minus_squares(-sx / 2, -sy / 2, sx / 2, sy / 2, squares)]
-    pieces += _solid_polygon_prism(lay["peg"], 0.5 * PEG_DIAMETER, th, th + PEG_HEIGHT, BORE_WEDGES)
+    pieces += _solid_polygon_prism(lay["peg"], 0.5 * PEG_DIAMETER, th, th + PEG_HEIGHT, SHAFT_SIDES)
     return PartGeometry("baseplate", visual, pieces, "aluminium")
 
 

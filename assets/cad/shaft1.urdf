@@ -12,17 +12,11 @@
       <geometry><mesh filename="shaft1.obj" scale="1 1 1"/></geometry>
       <material name="shaft1_colour"><color rgba="0.950 0.550 0.100 1.000"/></material>
     </visual>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 0.000000000"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 0.261799388"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 0.523598776"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 0.785398163"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 1.047197551"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 1.308996939"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 1.570796327"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 1.832595715"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 2.094395102"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 2.356194490"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 2.617993878"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 2.879793266"/><geometry><box size="0.0118973 0.0015663 0.0450000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 0.000000000"/><geometry><box size="0.0115911 0.0031058 0.0450000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 0.523598776"/><geometry><box size="0.0115911 0.0031058 0.0450000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 1.047197551"/><geometry><box size="0.0115911 0.0031058 0.0450000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 1.570796327"/><geometry><box size="0.0115911 0.0031058 0.0450000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 2.094395102"/><geometry><box size="0.0115911 0.0031058 0.0450000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0225000" rpy="0 0 2.617993878"/><geometry><box size="0.0115911 0.0031058 0.0450000"/></geometry></collision>
   </link>
 </robot>

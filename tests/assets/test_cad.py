@@ -92,7 +92,7 @@ def _drop_sequence(half_pitch_part: str | None = None) -> dict[str, tuple[float,
     try:
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         p.setTimeStep(DT, physicsClientId=cid)
-        p.setPhysicsEngineParameter(numSolverIterations=50, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSolverIterations=20, physicsClientId=cid)
         ids = {"baseplate": load_urdf_at(CAD_DIR / "baseplate.urdf", np.eye(4), cid, fixed=True)}
         errors = {}
         for name in SPEC.default_order:
