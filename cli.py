@@ -114,6 +114,14 @@ def _not_yet(what: str, issue: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
+
+    cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout)
+    print_summary(record(args.out, cfg, force=args.force))
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from pipeline.bench import run_bench
 
@@ -127,7 +135,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "record": _not_yet("record (the simulated cell and the human demonstrator)", "issue 3"),
+    "record": cmd_record,
     "replay": _not_yet("replay (detector + 6-DoF tracker)", "issues 4 and 5"),
     "learn": _not_yet("learn (segmentation, procedure chain, DMPs)", "issue 6"),
     "execute": _not_yet("execute (closed-loop execution on the UR5)", "issue 7"),

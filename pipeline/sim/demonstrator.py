@@ -49,7 +49,7 @@ class DemonstratorConfig:
     lift_m: float = 0.09
     pre_insert_m: float = 0.035
     tremor_m: float = 0.0006  # hand tremor amplitude (≈8–11 Hz), reduced during insertion
-    rest_world: tuple[float, float, float] = (0.80, 0.30, 0.28)
+    rest_world: tuple[float, float, float] = (0.55, -0.42, 0.22)  # beside the table, the person's side
 
 
 @dataclass
@@ -137,9 +137,9 @@ class Demonstrator:
         else:
             length = 0.045 if name == "shaft1" else 0.055
             grasp_P, closed = np.array([0.0, 0.0, length - 0.012]), 0.014 + 0.016
-        # Pinch across the part with the thumb→index line near the world Y axis (the person
-        # stands on the far side), a little randomised.
-        yaw_w = math.pi / 2 + self.rng.uniform(-0.4, 0.4)
+        # Pinch across the part with the thumb→index line near the world X axis (the person
+        # stands at the −Y side of the table), a little randomised.
+        yaw_w = self.rng.uniform(-0.4, 0.4)
         x_H = np.array([math.cos(yaw_w), math.sin(yaw_w), 0.0])
         z_H = -T_wP[:3, 2]
         x_H = x_H - z_H * (x_H @ z_H)

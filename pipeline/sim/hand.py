@@ -41,11 +41,11 @@ def _visual_body(client: int, shape: int, radius=0.0, half=(0, 0, 0), length=0.0
 class Hand:
     """A kinematic hand: set its pose and finger aperture each step."""
 
-    def __init__(self, client: int, shoulder_world=(1.15, 0.30, 0.45)):
+    def __init__(self, client: int, shoulder_world=(0.55, -0.75, 0.40)):
         self.client = client
         self.shoulder = np.asarray(shoulder_world, float)
         self.palm = _visual_body(client, p.GEOM_BOX, half=(0.045, 0.012, 0.04))
-        self.forearm = _visual_body(client, p.GEOM_CAPSULE, radius=0.032, length=0.22, rgba=SLEEVE)
+        self.forearm = _visual_body(client, p.GEOM_CAPSULE, radius=0.028, length=0.20, rgba=SLEEVE)
         self.fingers = [_visual_body(client, p.GEOM_CAPSULE, radius=FINGER_RADIUS_M, length=0.06) for _ in range(2)]
         self.knuckles = _visual_body(client, p.GEOM_BOX, half=(0.03, 0.011, 0.03))  # the folded other fingers
         self.thumb_tip = _visual_body(client, p.GEOM_SPHERE, radius=TIP_RADIUS_M, rgba=THUMB_MARK)

@@ -1,0 +1,224 @@
+"""``python cli.py record``: simulate one human demonstration and record it at 30 Hz.
+
+    python cli.py record --out runs/d0/demo --seed 0 --layout general
+
+    physics 240 Hz ──► demonstrator (hand + carried part) ──► every 8th step: camera
+                                                              ├─► rgb/ depth/ (thread pool)
+                                                              └─► gt/ poses, boxes (scoring only)
+
+Writes the recording format of DESIGN.md (see pipeline/io/recording.py) through a temp folder
+and a rename: an interrupted or failed run leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet as p
+from scipy import ndimage
+from tqdm import tqdm
+
+from pipeline import geometry as G
+from pipeline.errors import UserError
+from pipeline.io.atomic import atomic_dir
+from pipeline.io.recording import write_frame, write_index
+from pipeline.product import PART_NAMES, UnknownPartError, load_assembly
+from pipeline.report import table
+from pipeline.sim.bullet import get_base_T, load_urdf_at
+from pipeline.sim.camera import CameraConfig, disconnect, render, setup_renderer
+from pipeline.sim.demonstrator import Demonstrator, DemonstratorConfig
+from pipeline.sim.scene import Layout, sample_layout
+
+TABLE_RGBA = (0.78, 0.74, 0.68, 1.0)
+
+
+@dataclass
+class RecordConfig:
+    seed: int = 0
+    order: tuple[str, ...] | None = None  # None: the default order of assembly.json
+    layout: str = "general"  # general | clutter
+    width: int = 640
+    height: int = 480
+    fx: float = 600.0
+    fy: float = 600.0
+    depth_noise: bool = True
+    fps: float = 30.0
+    physics_hz: float = 240.0
+    solver_iterations: int = 20
+    max_frames: int | None = None  # stop early (tests); None records the whole demonstration
+
+    def __post_init__(self) -> None:
+        if self.layout not in ("general", "clutter"):
+            raise UserError(f"unknown layout {self.layout!r}; valid: general, clutter")
+        steps = self.physics_hz / self.fps
+        if abs(steps - round(steps)) > 1e-9:
+            raise UserError("physics_hz must be a whole multiple of fps")
+        spec = load_assembly()
+        if self.order is not None:
+            try:
+                spec.check_order(list(self.order))
+            except (UnknownPartError, ValueError) as e:
+                raise UserError(f"--order: {e}") from e
+
+
+def parse_order(text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def build_world(client: int, layout: Layout, cam: CameraConfig) -> dict[str, int]:
+    """Table (the plane z = 0), the parts of ``layout`` (baseplate clamped), distractors."""
+    setup_renderer(client, cam)  # before any body: the EGL plugin only draws bodies made after it
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    plane = p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=client),
+                              p.createVisualShape(p.GEOM_BOX, halfExtents=[0.6, 0.6, 0.001], rgbaColor=TABLE_RGBA,
+                                                  visualFramePosition=[0.5, 0, -0.001], physicsClientId=client),
+                              physicsClientId=client)
+    p.changeDynamics(plane, -1, lateralFriction=0.5, physicsClientId=client)
+    spec = load_assembly()
+    ids = {}
+    for name in PART_NAMES:
+        # 0.3 mm above the table so nothing starts in contact; the baseplate is clamped to the bench
+        T = layout.T_world_part[name] @ G.make_T(np.eye(3), [0, 0, 0.0003])
+        ids[name] = load_urdf_at(spec.parts[name].urdf, T, client, fixed=(name == "baseplate"))
+    for d in layout.distractors:
+        if d.kind == "box":
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=d.size, physicsClientId=client)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=d.size, rgbaColor=d.rgba, physicsClientId=client)
+        else:
+            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=d.size[0], height=d.size[1], physicsClientId=client)
+            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=d.size[0], length=d.size[1], rgbaColor=d.rgba,
+                                      physicsClientId=client)
+        q = G.R_to_quat(d.T_world[:3, :3])
+        p.createMultiBody(0.1, col, vis, d.T_world[:3, 3].tolist(), [q[1], q[2], q[3], q[0]], physicsClientId=client)
+    return ids
+
+
+def boxes_from_seg(seg: np.ndarray, uids: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Visible-part boxes (n, 4) as x0, y0, x1, y1 (NaN if invisible) and visible pixel counts (n,)."""
+    obj = seg & ((1 << 24) - 1)
+    obj = np.where(seg < 0, 0, obj + 1)  # label = uid + 1, background 0
+    slices = ndimage.find_objects(obj, max_label=max(uids) + 1)
+    counts = np.bincount(obj.ravel(), minlength=max(uids) + 2)
+    boxes = np.full((len(uids), 4), np.nan)
+    px = np.zeros(len(uids), dtype=np.int32)
+    for k, uid in enumerate(uids):
+        sl = slices[uid]
+        if sl is not None:
+            boxes[k] = [sl[1].start, sl[0].start, sl[1].stop, sl[0].stop]
+            px[k] = counts[uid + 1]
+    return boxes, px
+
+
+def contact_sheet(frames: list[np.ndarray], path: Path, cols: int = 4) -> None:
+    h, w = frames[0].shape[:2]
+    rows = -(-len(frames) // cols)
+    sheet = np.full((rows * h, cols * w, 3), 255, np.uint8)
+    for k, f in enumerate(frames):
+        r, c = divmod(k, cols)
+        sheet[r * h:(r + 1) * h, c * w:(c + 1) * w] = f
+    scale = min(1.0, 1600 / sheet.shape[1])
+    sheet = cv2.resize(sheet, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+
+
+def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = True) -> dict:
+    """Simulate and record one demonstration into ``out``; returns the summary."""
+    spec = load_assembly()
+    order = list(cfg.order or spec.default_order)
+    rng = np.random.default_rng(cfg.seed)
+    cam = CameraConfig(width=cfg.width, height=cfg.height, fx=cfg.fx * cfg.width / 640, fy=cfg.fy * cfg.width / 640,
+                       depth_noise=cfg.depth_noise, fps=cfg.fps)
+    layout = sample_layout(np.random.default_rng([cfg.seed, 1]), cfg.layout)
+    depth_scale = cam.to_json_dict()["depth_scale"]
+    t0 = time.perf_counter()
+    with atomic_dir(out, force=force) as tmp:
+        for sub in ("rgb", "depth", "gt"):
+            (tmp / sub).mkdir()
+        client = p.connect(p.DIRECT)
+        try:
+            dt = 1.0 / cfg.physics_hz
+            p.setTimeStep(dt, physicsClientId=client)
+            p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, physicsClientId=client)
+            ids = build_world(client, layout, cam)
+            for _ in range(int(0.3 * cfg.physics_hz)):  # let everything come to rest
+                p.stepSimulation(physicsClientId=client)
+            demo = Demonstrator(client, ids, order, np.random.default_rng([cfg.seed, 2]),
+                                DemonstratorConfig(dt_s=dt), spec)
+            every = int(round(cfg.physics_hz / cfg.fps))
+            uids = [ids[n] for n in PART_NAMES]
+            T_world_part, boxes, vis_px, sheet, frame_step = [], [], [], [], []
+            noise_rng = np.random.default_rng([cfg.seed, 3])
+            pool = ThreadPoolExecutor(max_workers=2)
+            pending = []
+            bar = tqdm(total=None, unit="frame", desc="record", disable=not progress)
+            for step, _ in enumerate(demo.script()):
+                if step % every == 0:
+                    i = len(T_world_part)
+                    if cfg.max_frames is not None and i >= cfg.max_frames:
+                        break
+                    frame = render(client, cam, noise_rng if cfg.depth_noise else None)
+                    pending.append(pool.submit(write_frame, tmp, i, frame.rgb, frame.depth_m, depth_scale))
+                    T_world_part.append([get_base_T(ids[n], client) for n in PART_NAMES])
+                    b, px = boxes_from_seg(frame.seg, uids)
+                    boxes.append(b)
+                    vis_px.append(px)
+                    frame_step.append(step)
+                    if i % 150 == 0:
+                        sheet.append(frame.rgb)
+                    bar.update(1)
+                p.stepSimulation(physicsClientId=client)
+            bar.close()
+            for f in pending:
+                f.result()
+            pool.shutdown()
+        finally:
+            disconnect(client)
+        n = len(T_world_part)
+        T_world_part = np.asarray(T_world_part)
+        T_cam_part = np.einsum("ij,tnjk->tnik", G.invert(cam.T_world_cam), T_world_part)
+        frame_step = np.asarray(frame_step)
+        cam_json = cam.to_json_dict()
+        cam_json.update(frames=n, depth_unit="metres per unit", camera_frame="OpenCV: x right, y down, z forward")
+        (tmp / "camera.json").write_text(json.dumps(cam_json, indent=2) + "\n")
+        write_index(tmp, n, cfg.fps)
+        t = np.arange(n) / cfg.fps
+        np.savez_compressed(tmp / "gt" / "poses.npz", labels=np.array(PART_NAMES), t=t,
+                            T_world_part=T_world_part, T_cam_part=T_cam_part)
+        np.savez_compressed(tmp / "gt" / "boxes.npz", labels=np.array(PART_NAMES), boxes_xyxy=np.asarray(boxes),
+                            visible_px=np.asarray(vis_px))
+        procs = []
+        for r in demo.procedures:  # physics steps → frame indices (first frame at or after the step)
+            i0 = int(np.searchsorted(frame_step, r.i_start))
+            i1 = int(np.searchsorted(frame_step, r.i_end))
+            if i0 >= n:
+                continue
+            procs.append({"target": r.target, "reference": r.reference, "i_start": i0, "i_end": min(i1, n - 1),
+                          "t_start": i0 / cfg.fps, "t_end": min(i1, n - 1) / cfg.fps,
+                          "thumb_tip_world": r.thumb_tip_world, "index_tip_world": r.index_tip_world})
+        (tmp / "gt" / "procedures.json").write_text(json.dumps({"procedures": procs}, indent=2) + "\n")
+        (tmp / "gt" / "README.md").write_text("Simulator ground truth, for scoring only. No stage of learn or "
+                                              "execute may read it.\n")
+        config = asdict(cfg)
+        config["order"] = order
+        (tmp / "record_config.json").write_text(json.dumps(config, indent=2) + "\n")
+        if sheet:
+            contact_sheet(sheet, tmp / "contact_sheet.png")
+    wall = time.perf_counter() - t0
+    return {"frames": n, "duration_s": n / cfg.fps, "procedures": procs, "wall_s": wall, "out": str(out)}
+
+
+def print_summary(summary: dict) -> None:
+    rows = [[k + 1, p_["target"], p_["reference"], f"{p_['t_start']:.2f}", f"{p_['t_end']:.2f}"]
+            for k, p_ in enumerate(summary["procedures"])]
+    print(table(["#", "O+", "O⊥", "t_start s", "t_end s"], rows))
+    print(f"{summary['frames']} frames, {summary['duration_s']:.1f} s of demonstration, recorded in "
+          f"{summary['wall_s']:.1f} s ({summary['wall_s'] / max(summary['duration_s'], 1e-9):.2f}x real time) "
+          f"→ {summary['out']}")
