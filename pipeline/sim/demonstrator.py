@@ -165,12 +165,14 @@ class Demonstrator:
         return T_goal
 
     # ------------------------------------------------------------------ the script
-    def script(self) -> Iterator[None]:
+    def script(self, max_procedures: int | None = None) -> Iterator[None]:
+        """One item per physics step; ``max_procedures`` stops after the first few procedures."""
         cfg = self.cfg
+        order = self.order if max_procedures is None else self.order[:max_procedures]
         T_hand = self._rest_T()
         self.hand.set(T_hand, 0.09)
         yield from self._hold(T_hand, cfg.lead_in_s)
-        for k, name in enumerate(self.order):
+        for k, name in enumerate(order):
             ref = self.spec.parts[name].reference
             T_grasp, ap_open, ap_closed = self._grasp(name)
             up = np.array([0.0, 0.0, cfg.lift_m])
@@ -218,6 +220,6 @@ class Demonstrator:
             yield from self._move(T_H_in, T_up, 0.4 * self._dur(cfg.retreat_s), (ap_open, ap_open))
             T_hand = self._rest_T()
             yield from self._move(T_up, T_hand, 0.6 * self._dur(cfg.retreat_s), (ap_open, 0.09))
-            if k < len(self.order) - 1:
+            if k < len(order) - 1:
                 yield from self._hold(T_hand, self._dur(cfg.pause_s))
         yield from self._hold(T_hand, cfg.lead_out_s)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -129,11 +129,14 @@ def contact_sheet(frames: list[np.ndarray], path: Path, cols: int = 4) -> None:
     cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
 
 
-def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = True) -> dict:
-    """Simulate and record one demonstration into ``out``; returns the summary."""
+def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = True,
+           demo_config: DemonstratorConfig | None = None, stop_after_procedures: int | None = None) -> dict:
+    """Simulate and record one demonstration into ``out``; returns the summary.
+
+    ``demo_config`` changes the person's timing (tests use a quicker one); ``stop_after_procedures``
+    records only the first procedures of the order (short test recordings)."""
     spec = load_assembly()
     order = list(cfg.order or spec.default_order)
-    rng = np.random.default_rng(cfg.seed)
     cam = CameraConfig(width=cfg.width, height=cfg.height, fx=cfg.fx * cfg.width / 640, fy=cfg.fy * cfg.width / 640,
                        depth_noise=cfg.depth_noise, fps=cfg.fps)
     layout = sample_layout(np.random.default_rng([cfg.seed, 1]), cfg.layout)
@@ -151,7 +154,7 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
             for _ in range(int(0.3 * cfg.physics_hz)):  # let everything come to rest
                 p.stepSimulation(physicsClientId=client)
             demo = Demonstrator(client, ids, order, np.random.default_rng([cfg.seed, 2]),
-                                DemonstratorConfig(dt_s=dt), spec)
+                                replace(demo_config or DemonstratorConfig(), dt_s=dt), spec)
             every = int(round(cfg.physics_hz / cfg.fps))
             uids = [ids[n] for n in PART_NAMES]
             T_world_part, boxes, vis_px, sheet, frame_step = [], [], [], [], []
@@ -159,7 +162,7 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
             pool = ThreadPoolExecutor(max_workers=2)
             pending = []
             bar = tqdm(total=None, unit="frame", desc="record", disable=not progress)
-            for step, _ in enumerate(demo.script()):
+            for step, _ in enumerate(demo.script(stop_after_procedures)):
                 if step % every == 0:
                     i = len(T_world_part)
                     if cfg.max_frames is not None and i >= cfg.max_frames:

@@ -1,0 +1,94 @@
+"""record: a short two-procedure demonstration at low resolution — format, gt, final poses."""
+
+import filecmp
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pipeline import geometry as G
+from pipeline.errors import UserError
+from pipeline.io.recording import Recording
+from pipeline.product import PART_NAMES, load_assembly
+from pipeline.sim.demonstrator import DemonstratorConfig
+from pipeline.sim.record import RecordConfig, record
+
+SPEC = load_assembly()
+
+
+# a quicker person: short phases and pauses, so the test is a few seconds of physics
+FAST = DemonstratorConfig(reach_s=(0.5, 0.6), descend_s=(0.3, 0.3), lift_s=(0.3, 0.3), transport_s=(0.8, 0.9),
+                          align_s=(0.2, 0.2), insert_s=(0.5, 0.5), retreat_s=(0.5, 0.6), pause_s=(0.5, 0.6),
+                          lead_in_s=0.3, lead_out_s=0.5)
+ORDER = ("shaft1", "gear0", "gear1", "shaft2", "gear2", "gear3")
+
+
+def _record(out):
+    cfg = RecordConfig(seed=3, width=128, height=96, order=ORDER)
+    return record(out, cfg, progress=False, demo_config=FAST, stop_after_procedures=2)
+
+
+@pytest.fixture(scope="module")
+def short_demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec") / "demo"
+    return out, _record(out)
+
+
+def test_format_and_reader(short_demo):
+    out, summary = short_demo
+    cam = json.loads((out / "camera.json").read_text())
+    for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale", "T_base_cam", "fps"):
+        assert k in cam
+    rec = Recording(out)
+    assert len(rec) == summary["frames"] > 30
+    rgb, depth = rec.frame(len(rec) // 2)
+    assert rgb.shape == (96, 128, 3) and rgb.dtype == np.uint8
+    assert depth.dtype == np.float32 and np.any(depth > 0.3) and depth.max() < 4.0
+    rec.check()
+
+
+def test_gt_intervals_and_final_poses(short_demo):
+    out, summary = short_demo
+    procs = json.loads((out / "gt" / "procedures.json").read_text())["procedures"]
+    assert [(p["target"], p["reference"]) for p in procs] == [("shaft1", "baseplate"), ("gear0", "baseplate")]
+    for a, b in zip(procs, procs[1:]):
+        assert a["i_end"] < b["i_start"]  # a pause between procedures
+    for p in procs:
+        assert p["t_end"] - p["t_start"] > 0.5
+        assert len(p["thumb_tip_world"]) == 3
+    gt = np.load(out / "gt" / "poses.npz")
+    T = gt["T_world_part"]
+    assert T.shape == (len(Recording(out)), len(PART_NAMES), 4, 4)
+    names = list(gt["labels"])
+    for p in procs:  # every moved part ends at its mounted pose on its reference
+        part = SPEC.parts[p["target"]]
+        T_ref = T[-1, names.index(part.reference)]
+        T_got = T[-1, names.index(p["target"])]
+        T_want = T_ref @ part.T_ref_part
+        assert np.linalg.norm(T_got[:2, 3] - T_want[:2, 3]) < 2e-3
+        assert abs(T_got[2, 3] - T_want[2, 3]) < 2e-3
+        assert math.degrees(G.axis_tilt(T_got[:3, :3], T_want[:3, :3])) < 3.0
+        # and it was somewhere else before
+        assert np.linalg.norm(T[0, names.index(p["target"])][:3, 3] - T_want[:3, 3]) > 0.02
+
+
+def test_same_seed_gives_identical_files(short_demo, tmp_path):
+    out, _ = short_demo
+    again = tmp_path / "again"
+    _record(again)
+    for rel in ("gt/poses.npz", "gt/procedures.json", "depth/000010.png", "depth.txt"):
+        assert filecmp.cmp(out / rel, again / rel, shallow=False), rel
+
+
+def test_bad_orders_and_existing_output_are_refused(tmp_path):
+    with pytest.raises(UserError, match="before its reference"):
+        RecordConfig(order=("gear1", "shaft1", "gear0", "shaft2", "gear2", "gear3"))
+    with pytest.raises(UserError, match="unknown part"):
+        RecordConfig(order=("gearX",))
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "keep").write_text("x")
+    with pytest.raises(UserError, match="not empty"):
+        record(out, RecordConfig(width=64, height=48), progress=False, stop_after_procedures=0)
+    assert (out / "keep").exists()
