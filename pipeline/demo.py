@@ -21,13 +21,21 @@ def _product_summary() -> str:
     return table(["#", "O+ (moved)", "O⊥ (reference)", "teeth", "meshes with"], rows)
 
 
+def _record(out: Path) -> str:
+    from pipeline.sim.record import RecordConfig, print_summary, record
+
+    summary = record(out / "demo", RecordConfig(seed=0), force=True)
+    print_summary(summary)
+    return f"done: {summary['frames']} frames in {out / 'demo'} (contact_sheet.png shows a few)"
+
+
 def run_demo(out: Path) -> int:
     t0 = time.perf_counter()
     print("== one-shot assembly demo ==")
     print("product: seven parts from assets/cad (assembly.json); default demonstrated order:")
     print(_product_summary())
     stages = [
-        ("record", "simulated human demonstration (issue 3)", None),
+        ("record", "simulated human demonstration, default order (issue 3)", _record),
         ("learn", "segmentation + procedure chain + DMP/DA-DMP (issue 6)", None),
         ("execute", "closed-loop UR5 execution, 3 general cases (issue 7)", None),
     ]
@@ -36,8 +44,7 @@ def run_demo(out: Path) -> int:
         if fn is None:
             rows.append([name, what, "not implemented yet"])
         else:
-            fn(out)
-            rows.append([name, what, "done"])
+            rows.append([name, what, fn(Path(out))])
     print()
     print(table(["stage", "what", "status"], rows))
     print(f"\nfinished in {time.perf_counter() - t0:.1f} s; outputs (when stages exist) go to {out}")

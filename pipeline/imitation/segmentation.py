@@ -1,0 +1,520 @@
+"""Procedure changepoints from kinetic energy: Algorithm 1 and Eq. (16) of the reference paper.
+
+    .venv/bin/python -c "import numpy as np; from pipeline.imitation.segmentation import detect_procedures; \
+r = np.load('runs/d0/repr/representation.npz'); \
+print(detect_procedures(r['pixels'], r['valid'], list(r['labels']), fps=30).procedures)"
+
+Data flow (one column per part until the sum)::
+
+    pixels (T, n, 2), valid (T, n)
+      │ fill gaps <= max_gap_s; split at longer losses         (no derivative across a loss)
+      │ median → Savitzky–Golay derivative, per known run      → velocity (T, n, 2)
+      │ Eq. (16) per part                                       → energy_raw_per_part (T, n)
+      │ noise floor per part (tracker noise × filter gain)      → noise_floor (n,)
+      │ motion runs per part; drop bumps and jitter             → energy_per_part, moving (T, n)
+      │ Σ parts of energy while moving (Algorithm 1, step 2)    → energy_total (T,)
+      │ threshold raised step by step (steps 3–9)               → intervals [i_start, i_end)
+      └ O+ (step 10), O⊥ (step 11 or energy + proximity)        → Segmentation
+
+Intervals are half-open frame ranges: ``i_end`` is the first frame at rest after the falling edge, which is
+where the goal pose is read; ``t = i / fps``. Energies are in (mass unit) · px² / s².
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy.ndimage import median_filter, uniform_filter1d
+from scipy.signal import savgol_filter
+
+from pipeline.errors import UserError
+
+log = logging.getLogger(__name__)
+
+REFERENCE_RULES = ("energy", "energy+proximity")
+ENERGY_FORMS = ("kinetic", "power")
+
+
+class SegmentationError(UserError, ValueError):
+    """The demonstration cannot be segmented (no motion, or not the expected number of procedures).
+
+    ``segmentation`` holds what was found when there is something to show (e.g. to plot it), else None.
+    """
+
+    segmentation: Segmentation | None = None
+
+
+@dataclass(frozen=True)
+class KineticEnergyConfig:
+    """Settings of the kinetic-energy segmentation; every default lives here."""
+
+    t_hat_s: float = 0.5  # Algorithm 1 parameter t̂: shortest procedure (the paper's assumption 2)
+    masses: dict[str, float] = field(default_factory=dict)  # Algorithm 1 parameter m per part; missing → 1
+    # "kinetic": W = ½ m ‖ρ̇‖² (work-energy theorem applied to Eq. 16 from rest); "power": Eq. (16) as printed,
+    # m ∫_Δt ‖(ü u̇, v̈ v̇)‖₂ dt over a sliding window Δt = sg_window_s (never cancels while decelerating).
+    energy_form: Literal["kinetic", "power"] = "kinetic"
+    median_window_s: float = 0.1  # median pre-filter: removes single-frame tracker outliers
+    sg_window_s: float = 0.2  # Savitzky–Golay window for the derivatives
+    sg_polyorder: int = 2
+    max_gap_s: float = 0.2  # invalid gaps up to this are interpolated; longer ones are losses (zero energy)
+    noise_factor: float = 8.0  # noise floor = noise_factor × mean energy of pure tracker noise
+    min_floor_fraction: float = 1e-4  # floor never below this × max energy (noise-free input)
+    min_pause_s: float = 0.1  # idle gaps shorter than this are bridged; a rest >= 0.3 s stays a separation
+    min_displacement_px: float = 5.0  # a motion run that moves its part less than this is jitter or a bump
+    settle_s: float = 0.2  # window after a run / procedure where rest positions are read
+    threshold_step_fraction: float = 0.005  # Algorithm 1, step 4: Ŵ grows by this × max(W̄) per step
+    reference_rule: Literal["energy", "energy+proximity"] = "energy+proximity"
+    # Pixel distances below are for the default camera (0.95 m, f = 600 px: 1 cm ≈ 6 px).
+    proximity_tie_px: float = 12.0  # candidates this close to the nearest one count as co-located
+    coaxial_px: float = 8.0  # an earlier O+ this close to its O⊥ sits on its axis (gear on shaft ≈ 5 px per cm)
+    merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
+
+    def __post_init__(self) -> None:
+        positive = ("t_hat_s", "median_window_s", "sg_window_s", "max_gap_s", "noise_factor", "settle_s")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"KineticEnergyConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("min_floor_fraction", "min_pause_s", "min_displacement_px", "proximity_tie_px", "coaxial_px"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"KineticEnergyConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 < self.threshold_step_fraction < 1:
+            raise ValueError(f"threshold_step_fraction must be in (0, 1), got {self.threshold_step_fraction!r}")
+        if self.min_pause_s >= self.t_hat_s:
+            raise ValueError(f"min_pause_s ({self.min_pause_s}) must be < t_hat_s ({self.t_hat_s})")
+        if self.reference_rule not in REFERENCE_RULES:
+            raise ValueError(f"reference_rule {self.reference_rule!r}; valid: {', '.join(REFERENCE_RULES)}")
+        if self.energy_form not in ENERGY_FORMS:
+            raise ValueError(f"energy_form {self.energy_form!r}; valid: {', '.join(ENERGY_FORMS)}")
+        min_order = 2 if self.energy_form == "power" else 1  # "power" needs the second derivative
+        if not min_order <= self.sg_polyorder <= 5:
+            raise ValueError(f"sg_polyorder must be in [{min_order}, 5] for energy_form={self.energy_form!r}")
+        bad = {k: m for k, m in self.masses.items() if not m > 0}
+        if bad:
+            raise ValueError(f"masses must be > 0, got {bad}")
+
+    def mass_vector(self, labels: list[str]) -> np.ndarray:
+        """Masses in label order, shape (n,)."""
+        unknown = sorted(set(self.masses) - set(labels))
+        if unknown:
+            raise ValueError(f"masses given for unknown parts {unknown}; parts: {', '.join(labels)}")
+        return np.array([float(self.masses.get(lab, 1.0)) for lab in labels])
+
+
+@dataclass(frozen=True)
+class Procedure:
+    """One procedure: O+ moved onto O⊥ in frames [i_start, i_end)."""
+
+    target: str  # O+
+    reference: str  # O⊥
+    i_start: int  # rising edge (first active frame)
+    i_end: int  # falling edge (first frame at rest; exclusive)
+    t_start: float  # s
+    t_end: float  # s
+    energy: dict[str, float]  # accumulated energy per part over the interval (Algorithm 1, steps 10–11)
+    final_distance_px: dict[str, float]  # pixel distance from O+ to each other part at rest after i_end
+    reference_candidates: tuple[str, ...] = ()  # co-located parts the energy+proximity rule chose from
+
+    def to_dict(self) -> dict:
+        """JSON-ready (an unseen part's distance is None)."""
+        return {
+            "target": self.target,
+            "reference": self.reference,
+            "t_start": self.t_start,
+            "t_end": self.t_end,
+            "i_start": self.i_start,
+            "i_end": self.i_end,
+            "energy": self.energy,
+            "final_distance_px": {k: (v if np.isfinite(v) else None) for k, v in self.final_distance_px.items()},
+            "reference_candidates": list(self.reference_candidates),
+        }
+
+
+@dataclass(frozen=True)
+class EnergyFeatures:
+    """Robust per-part velocities and Eq. (16) energies; shared with the baselines."""
+
+    velocity: np.ndarray  # (T, n, 2) px/s; 0 where unknown
+    position: np.ndarray  # (T, n, 2) px, median-filtered, short gaps filled; NaN where unknown
+    known: np.ndarray  # (T, n) bool: a velocity estimate exists
+    energy: np.ndarray  # (T, n) Eq. (16); 0 where unknown
+    noise_floor: np.ndarray  # (n,) energy level that tracker noise alone stays below
+
+    @property
+    def total(self) -> np.ndarray:
+        """Raw total energy, shape (T,) (Algorithm 1, step 2, before any gating)."""
+        return self.energy.sum(axis=1)
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Everything Algorithm 1 found, and what a plot of the paper's Fig. 3 needs."""
+
+    procedures: list[Procedure]
+    labels: tuple[str, ...]
+    fps: float
+    energy_raw_per_part: np.ndarray  # (T, n) Eq. (16) energy
+    energy_per_part: np.ndarray  # (T, n) same, with bumps and occlusion jitter removed
+    moving: np.ndarray  # (T, n) bool: inside a kept motion run of that part
+    energy_total: np.ndarray  # (T,) Σ energy_per_part · moving: the signal Algorithm 1 binarises
+    noise_floor: np.ndarray  # (n,)
+    threshold: float  # accepted Ŵ
+    active: np.ndarray  # (T,) bool: inside a procedure
+    config: KineticEnergyConfig
+
+    @property
+    def intervals(self) -> list[tuple[int, int]]:
+        return [(p.i_start, p.i_end) for p in self.procedures]
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.arange(len(self.energy_total)) / self.fps
+
+
+def _odd_frames(seconds: float, fps: float, minimum: int) -> int:
+    w = max(minimum, int(round(seconds * fps)))
+    return w if w % 2 else w + 1
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open [a, b) runs of True in a 1-D bool array."""
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def _bridge(mask: np.ndarray, max_len: int, also: np.ndarray | None = None) -> np.ndarray:
+    """Fill interior False runs shorter than ``max_len`` (or entirely inside ``also``), shape kept."""
+    out = mask.copy()
+    for a, b in _runs(~mask):
+        if a > 0 and b < len(mask) and (b - a < max_len or (also is not None and also[a:b].all())):
+            out[a:b] = True
+    return out
+
+
+def _derivatives(x: np.ndarray, cfg: KineticEnergyConfig, fps: float) -> tuple[np.ndarray, ...] | None:
+    """Median-filtered positions, velocity, acceleration of one known run, each (L, 2); None if too short.
+
+    Median first because least squares is not robust to the tracker's single-frame outliers; then a
+    Savitzky–Golay derivative: a local polynomial fit keeps the bell-shaped velocity peak of a reaching
+    motion (min-jerk) with less bias than a Gaussian of equal noise suppression, and differentiates in one step.
+    """
+    L = len(x)
+    w = min(_odd_frames(cfg.sg_window_s, fps, cfg.sg_polyorder + 2), L if L % 2 else L - 1)
+    if w <= cfg.sg_polyorder:  # too short to fit a polynomial: velocity unknown
+        return None
+    xm = median_filter(x, size=(min(_odd_frames(cfg.median_window_s, fps, 3), w), 1), mode="nearest")
+    vel = savgol_filter(xm, w, cfg.sg_polyorder, deriv=1, delta=1.0 / fps, axis=0, mode="interp")
+    acc = savgol_filter(xm, w, cfg.sg_polyorder, deriv=2, delta=1.0 / fps, axis=0, mode="interp")
+    return xm, vel, acc
+
+
+def _energy(vel: np.ndarray, acc: np.ndarray, mass: float, cfg: KineticEnergyConfig, fps: float) -> np.ndarray:
+    """Eq. (16) for one part, shape (L,) from (L, 2) velocity and acceleration."""
+    if cfg.energy_form == "kinetic":
+        return 0.5 * mass * (vel**2).sum(axis=1)
+    power = np.linalg.norm(acc * vel, axis=1)  # ‖(ü u̇, v̈ v̇)‖₂
+    w = _odd_frames(cfg.sg_window_s, fps, 3)
+    return mass * uniform_filter1d(power, size=w, mode="nearest") * (w / fps)  # ∫_Δt … dt
+
+
+@lru_cache(maxsize=32)
+def _noise_gain(form: str, median_window_s: float, sg_window_s: float, sg_polyorder: int, fps: float) -> float:
+    """Mean energy of unit-mass, unit-σ white pixel noise after this exact filter chain.
+
+    Calibrated by running the chain on seeded noise, so it stays right for any filter setting or energy form.
+    """
+    cfg = KineticEnergyConfig(
+        energy_form=form, median_window_s=median_window_s, sg_window_s=sg_window_s, sg_polyorder=sg_polyorder
+    )
+    _, vel, acc = _derivatives(np.random.default_rng(0).normal(size=(4096, 2)), cfg, fps)
+    return float(_energy(vel, acc, 1.0, cfg, fps)[50:-50].mean())
+
+
+def _noise_sigma(x: np.ndarray, ok: np.ndarray) -> float:
+    """Tracker noise σ (px) from the MAD of second differences over really valid triples: smooth motion
+    contributes almost nothing to them, white noise contributes variance 6σ²."""
+    triple = ok[:-2] & ok[1:-1] & ok[2:]
+    if triple.sum() < 10:
+        return 0.0
+    d2 = (x[2:] - 2 * x[1:-1] + x[:-2])[triple]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return float(np.sqrt(np.mean((1.4826 * mad) ** 2 / 6.0)))
+
+
+def energy_features(
+    pixels: np.ndarray,
+    valid: np.ndarray,
+    fps: float,
+    config: KineticEnergyConfig | None = None,
+    masses: np.ndarray | None = None,
+) -> EnergyFeatures:
+    """Robust velocities and Eq. (16) energy per part (Algorithm 1, step 1).
+
+    pixels: (T, n, 2) (u, v) px; valid: (T, n) bool; masses: (n,), default 1. A part lost for at most
+    ``max_gap_s`` is interpolated (parts do not teleport while briefly occluded). A longer loss splits the part's
+    track into runs that are filtered separately, so a part that re-appears elsewhere never produces a velocity
+    spike; its energy is zero while lost.
+    """
+    cfg = config or KineticEnergyConfig()
+    pixels = np.asarray(pixels, dtype=float)
+    valid = np.asarray(valid, dtype=bool)
+    if pixels.ndim != 3 or pixels.shape[2] != 2 or valid.shape != pixels.shape[:2]:
+        raise ValueError(f"pixels must be (T, n, 2) and valid (T, n); got {pixels.shape} and {valid.shape}")
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps!r}")
+    T, n = valid.shape
+    m = np.ones(n) if masses is None else np.asarray(masses, dtype=float)
+    ok_all = valid & np.isfinite(pixels).all(axis=2)
+    vel, pos = np.zeros((T, n, 2)), np.full((T, n, 2), np.nan)
+    known, energy, sigma = np.zeros((T, n), bool), np.zeros((T, n)), np.zeros(n)
+    max_gap = int(round(cfg.max_gap_s * fps))
+    idx = np.arange(T)
+    for j in range(n):
+        ok = ok_all[:, j]
+        if ok.sum() < 2:
+            continue
+        sigma[j] = _noise_sigma(pixels[:, j], ok)
+        filled = _bridge(ok, max_gap + 1)  # interior gaps of <= max_gap frames
+        x = np.stack([np.interp(idx, idx[ok], pixels[ok, j, k]) for k in range(2)], axis=1)
+        for a, b in _runs(filled):
+            d = _derivatives(x[a:b], cfg, fps)
+            if d is None:
+                pos[a:b, j] = x[a:b]
+                continue
+            pos[a:b, j], vel[a:b, j], known[a:b, j] = d[0], d[1], True
+            energy[a:b, j] = _energy(d[1], d[2], m[j], cfg, fps)
+    gain = _noise_gain(cfg.energy_form, cfg.median_window_s, cfg.sg_window_s, cfg.sg_polyorder, float(fps))
+    floor = cfg.noise_factor * m * sigma**2 * gain
+    floor = np.maximum(floor, cfg.min_floor_fraction * max(energy.max(initial=0.0), 1e-12))
+    return EnergyFeatures(velocity=vel, position=pos, known=known, energy=energy, noise_floor=floor)
+
+
+def _rest_position(pos: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Median known position over frames [a, b) of one part, shape (2,); NaN if none."""
+    seg = pos[max(a, 0) : max(b, 0)]
+    seg = seg[np.isfinite(seg).all(axis=1)]
+    return np.median(seg, axis=0) if len(seg) else np.full(2, np.nan)
+
+
+def _position_near(pos: np.ndarray, i: int, s: int, after: bool) -> np.ndarray:
+    """Rest position just after (or before) frame i, falling back to the other side."""
+    first, second = ((i, i + s), (i - s, i)) if after else ((i - s, i), (i, i + s))
+    p = _rest_position(pos, *first)
+    return p if np.isfinite(p).all() else _rest_position(pos, *second)
+
+
+def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Kept motion runs and rejected runs of part j, each shape (T,) bool.
+
+    A run of energy above the part's noise floor is a motion only if it is seen for >= t̂ (the paper's assumption 2:
+    no procedure is shorter) and displaces the part by >= min_displacement_px. A hand bumping a resting part
+    (short) and apparent motion of a part occluded by the hand (long but the part ends where it was) fail the
+    test, so they never become a procedure nor add to an O+ / O⊥ energy.
+    """
+    above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
+    above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
+    keep, reject = np.zeros_like(above), np.zeros_like(above)
+    s = int(round(cfg.settle_s * fps))
+    for a, b in _runs(above):
+        disp = np.linalg.norm(
+            _position_near(f.position[:, j], b, s, True) - _position_near(f.position[:, j], a, s, False)
+        )
+        moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
+        seen_s = f.known[a:b, j].sum() / fps  # a loss inside the run is no evidence of motion
+        (keep if seen_s >= cfg.t_hat_s and moved else reject)[a:b] = True
+    return keep, reject
+
+
+def _find_changepoints(w_total: np.ndarray, threshold: float, pause: int) -> list[tuple[int, int]]:
+    """Algorithm 1, step 5: binarise W̄ > Ŵ; rising edges start, falling edges end a procedure. Idle gaps
+    shorter than ``pause`` frames are a slow phase inside one procedure (a re-grasp, a velocity minimum), not rest."""
+    return _runs(_bridge(w_total > threshold, pause))
+
+
+def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: bool) -> list[tuple[int, int, int]]:
+    """Algorithm 1, step 10: O+ = argmax of accumulated (moving) energy; optionally merge consecutive intervals
+    with the same O+ (one procedure cut by a pause or a tracking loss: the chain moves each part once)."""
+    out: list[tuple[int, int, int]] = []
+    for a, b in ivs:
+        tgt = int(np.argmax(e_moving[a:b].sum(axis=0)))
+        if merge and out and out[-1][2] == tgt:
+            out[-1] = (out[-1][0], b, tgt)
+        else:
+            out.append((a, b, tgt))
+    return out
+
+
+def _choose_reference(
+    tgt: int,
+    acc: np.ndarray,
+    acc_moving: np.ndarray,
+    dist: np.ndarray,
+    done: list[Procedure],
+    labels: list[str],
+    cfg: KineticEnergyConfig,
+) -> tuple[int, tuple[str, ...]]:
+    """Algorithm 1, step 11, or its energy+proximity variant; returns (index of O⊥, ordered candidates).
+
+    acc / acc_moving: (n,) accumulated energy over the interval, all of it / only inside kept motion runs;
+    dist: (n,) pixel distance from O+ at rest after the procedure (NaN: unseen).
+    O⊥ barely moves in a real demo, so its accumulated energy is mostly tracker noise (worst for the parts the
+    hand occludes) and the paper's second largest is close to a coin toss. The part O+ comes to rest on is the
+    stronger cue. energy+proximity: (1) candidates are the parts within proximity_tie_px of the nearest one;
+    (2) a candidate placed earlier onto another candidate and resting on its axis (it ended within coaxial_px
+    of it: a gear on a shaft, not a shaft beside the baseplate's centre) is replaced by that support, since
+    what lands on the sleeve lands on its support (gear3 ends over gear2 → shaft2); (3) the paper's energy cue
+    then decides, counted only inside real motion runs (a reference held or pushed along with O+), and with no
+    such motion the nearest candidate wins.
+    """
+    others = np.array([k for k in range(len(labels)) if k != tgt])
+    if cfg.reference_rule == "energy" or not np.isfinite(dist[others]).any():
+        if cfg.reference_rule != "energy":
+            log.warning("no part visible at rest after %s's procedure: O⊥ by energy alone", labels[tgt])
+        return int(others[np.argmax(acc[others])]), ()
+    seen = others[np.isfinite(dist[others])]
+    cand = set(seen[dist[seen] <= dist[seen].min() + cfg.proximity_tie_px].tolist())
+    changed = True
+    while changed:
+        changed = False
+        for p in done:
+            c, r = labels.index(p.target), labels.index(p.reference)
+            if c in cand and r in cand and p.final_distance_px.get(p.reference, np.inf) <= cfg.coaxial_px:
+                cand.discard(c)
+                changed = True
+    ordered = sorted(cand, key=lambda k: (-acc_moving[k], dist[k]))
+    return ordered[0], tuple(labels[k] for k in ordered)
+
+
+def detect_procedures(
+    pixels: np.ndarray,
+    valid: np.ndarray,
+    labels: list[str],
+    fps: float,
+    config: KineticEnergyConfig | None = None,
+    expected_procedures: int | None = None,
+) -> Segmentation:
+    """Algorithm 1: procedure intervals with O+ and O⊥ from pixel trajectories.
+
+    pixels: (T, n, 2) float (u, v) px; valid: (T, n) bool; labels: (n,) part names; fps: frames per second.
+    ``expected_procedures`` only turns a different count into a clear SegmentationError (the caller decides).
+    """
+    cfg = config or KineticEnergyConfig()
+    log.debug("kinetic-energy segmentation with %s", cfg)
+    labels = [str(x) for x in labels]
+    if len(labels) != np.shape(valid)[1] or len(set(labels)) != len(labels):
+        raise ValueError(f"labels must be {np.shape(valid)[1]} unique names, got {labels}")
+    f = energy_features(pixels, valid, fps, cfg, cfg.mass_vector(labels))
+    T, n = f.energy.shape
+    masks = [_motion_mask(f, j, cfg, fps) for j in range(n)]
+    moving = np.stack([k for k, _ in masks], axis=1)
+    cleaned = np.where(np.stack([r for _, r in masks], axis=1), 0.0, f.energy)
+    e_moving = cleaned * moving
+    w_total = e_moving.sum(axis=1)  # Algorithm 1, step 2, over moving parts only
+    if not w_total.max(initial=0.0) > 0:
+        raise SegmentationError(
+            f"no procedure found: no part moved >= {cfg.min_displacement_px} px for >= "
+            f"{cfg.t_hat_s} s above tracker noise (is the demonstration empty?)"
+        )
+    # Algorithm 1, steps 3–9. The paper starts at Ŵ = min(W̄) and steps by min(W̄); on raw energy min(W̄) is
+    # noise, so every frame is active and one demo-long interval passes the t̂ test. W̄ here is exactly 0 at rest,
+    # so we start at Ŵ = 0 (strict >) and step by a fraction of max(W̄), which needs no positive minimum.
+    pause, step = int(round(cfg.min_pause_s * fps)), cfg.threshold_step_fraction * w_total.max()
+    accepted: list[tuple[int, int, int]] | None = None
+    threshold = 0.0
+    for k in range(int(np.ceil(1.0 / cfg.threshold_step_fraction))):
+        threshold = k * step
+        found = _assign_targets(_find_changepoints(w_total, threshold, pause), e_moving, cfg.merge_same_target)
+        if not found:
+            break
+        if all((b - a) / fps >= cfg.t_hat_s for a, b, _ in found):  # steps 6–9
+            accepted = found
+            break
+    if accepted is None:
+        raise SegmentationError(f"no energy threshold gives procedures that all last >= t̂ = {cfg.t_hat_s} s")
+    s = int(round(cfg.settle_s * fps))
+    procedures: list[Procedure] = []
+    for a, b, tgt in accepted:
+        acc = cleaned[a:b].sum(axis=0)
+        end = np.array([_position_near(f.position[:, j], b, s, True) for j in range(n)])  # (n, 2)
+        dist = np.linalg.norm(end - end[tgt], axis=1)
+        ref, cands = _choose_reference(tgt, acc, e_moving[a:b].sum(axis=0), dist, procedures, labels, cfg)
+        procedures.append(
+            Procedure(
+                target=labels[tgt],
+                reference=labels[ref],
+                i_start=a,
+                i_end=b,
+                t_start=a / fps,
+                t_end=b / fps,
+                energy={lab: float(acc[j]) for j, lab in enumerate(labels)},
+                final_distance_px={lab: float(dist[j]) for j, lab in enumerate(labels) if j != tgt},
+                reference_candidates=cands,
+            )
+        )
+    active = np.zeros(T, bool)
+    for p in procedures:
+        active[p.i_start : p.i_end] = True
+    seg = Segmentation(
+        procedures=procedures,
+        labels=tuple(labels),
+        fps=float(fps),
+        energy_raw_per_part=f.energy,
+        energy_per_part=cleaned,
+        moving=moving,
+        energy_total=w_total,
+        noise_floor=f.noise_floor,
+        threshold=float(threshold),
+        active=active,
+        config=cfg,
+    )
+    if expected_procedures is not None and len(procedures) != expected_procedures:
+        found_s = "; ".join(f"{p.target}→{p.reference} {p.t_start:.1f}–{p.t_end:.1f} s" for p in procedures)
+        err = SegmentationError(f"expected {expected_procedures} procedures, found {len(procedures)}: {found_s}")
+        err.segmentation = seg
+        raise err
+    return seg
+
+
+def plot_energy(seg: Segmentation, path: Path) -> None:
+    """Write a Fig. 3-style PNG: per-part moving energy stacked, raw total, threshold, labelled procedures."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from pipeline.io.atomic import atomic_write_bytes
+
+    t = seg.t
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.stackplot(t, (seg.energy_per_part * seg.moving).T, labels=seg.labels, alpha=0.85)
+    ax.plot(t, seg.energy_raw_per_part.sum(axis=1), color="0.4", lw=0.6, label="raw total (Eq. 16)")
+    ax.axhline(seg.threshold, color="k", ls="-", lw=0.8, label=f"threshold Ŵ = {seg.threshold:.3g}")
+    ax.axhline(seg.noise_floor.sum(), color="k", ls=":", lw=0.8, label="noise floor Σ")
+    top = max(float(seg.energy_total.max(initial=0.0)), 1e-12)
+    for p in seg.procedures:
+        ax.axvspan(p.t_start, p.t_end, color="tab:green", alpha=0.12)
+        ax.text(
+            0.5 * (p.t_start + p.t_end),
+            1.0,
+            f"{p.target} → {p.reference}",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            transform=ax.get_xaxis_transform(),
+        )
+    ax.set(
+        xlabel="time (s)",
+        ylabel="kinetic energy (m·px²/s²)",
+        xlim=(t[0], t[-1]),
+        ylim=(0, 1.05 * top),
+        title="Procedure changepoints (Algorithm 1): O+ → O⊥\n",
+    )
+    fig.legend(loc="outside right upper", fontsize=7)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    atomic_write_bytes(Path(path), buf.getvalue())

@@ -1,0 +1,227 @@
+"""Kinetic-energy segmentation (Algorithm 1) on synthetic pixel trajectories made here.
+
+The synthetic demo: seven parts rest, then are moved one at a time along min-jerk paths with a lift arc,
+ending next to / on their reference, with white tracker noise. It carries the disturbances the paper glosses
+over: a hand bump of a resting part, occlusion jitter, a brief and a long tracking loss, a 0.3 s pause.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, detect_procedures, plot_energy
+
+FPS = 30.0
+LABELS = ["baseplate", "shaft1", "shaft2", "gear0", "gear1", "gear2", "gear3"]
+REST_UV = {
+    "baseplate": (320, 300),
+    "shaft1": (100, 120),
+    "shaft2": (150, 400),
+    "gear0": (520, 100),
+    "gear1": (560, 250),
+    "gear2": (520, 400),
+    "gear3": (420, 440),
+}
+# (O+, O⊥, offset of O+ from O⊥ at the end in px, motion s, rest after s). The pixel offsets mimic the CAD
+# assembly: gears sit on their shaft's axis, a few px up the image per centimetre of height.
+ORDER = [
+    ("gear0", "baseplate", (-40, -10), 1.6, 1.0),
+    ("shaft1", "baseplate", (-5, -15), 1.5, 1.0),
+    ("gear1", "shaft1", (0, -5), 1.5, 0.3),
+    ("shaft2", "baseplate", (30, 8), 1.8, 1.0),
+    ("gear2", "shaft2", (0, -5), 1.7, 1.0),
+    ("gear3", "shaft2", (0, -10), 1.6, 1.0),
+]
+
+
+@dataclass(frozen=True)
+class Demo:
+    pixels: np.ndarray  # (T, n, 2)
+    valid: np.ndarray  # (T, n)
+    gt: list[tuple[int, int, str, str]]  # (i_start, i_end, O+, O⊥), half-open frames
+
+
+def min_jerk(n: int) -> np.ndarray:
+    """Min-jerk phase s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ sampled at n frames, shape (n,)."""
+    tau = np.linspace(0.0, 1.0, n)
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
+def make_demo(seed: int = 0, noise_px: float = 0.5, disturbances: bool = True, order=ORDER) -> Demo:
+    """A synthetic demonstration; ground truth = the frames each O+ is in motion."""
+    rng = np.random.default_rng(seed)
+    n = len(LABELS)
+    col = {lab: j for j, lab in enumerate(LABELS)}
+    now = {lab: np.array(REST_UV[lab], float) for lab in LABELS}
+    gt, t = [], int(1.0 * FPS)
+    blocks = [(None, None, t)]
+    for tgt, ref, off, dur_s, rest_s in order:
+        k = int(round(dur_s * FPS))
+        goal = now[ref] + np.array(off, float)
+        s = min_jerk(k)[:, None]
+        arc = -60.0 * 16 * (np.linspace(0, 1, k) * (1 - np.linspace(0, 1, k))) ** 2  # lift, zero slope at ends
+        path = now[tgt] + s * (goal - now[tgt]) + np.c_[np.zeros(k), arc]
+        blocks.append((tgt, path, k))
+        gt.append((t, t + k, tgt, ref))
+        now[tgt] = goal
+        t += k
+        blocks.append((None, None, int(round(rest_s * FPS))))
+        t += int(round(rest_s * FPS))
+    T = t
+    pixels = np.zeros((T, n, 2))
+    cur = {lab: np.array(REST_UV[lab], float) for lab in LABELS}
+    i = 0
+    for tgt, path, k in blocks:
+        for lab in LABELS:
+            pixels[i : i + k, col[lab]] = cur[lab]
+        if tgt is not None:
+            pixels[i : i + k, col[tgt]] = path
+            cur[tgt] = path[-1]
+        i += k
+    noise = rng.normal(scale=noise_px, size=pixels.shape)
+    valid = np.ones((T, n), bool)
+    if disturbances and len(gt) == 6:
+        g3, g2, s1 = col["gear3"], col["gear2"], col["shaft1"]
+        # hand bump of resting gear3 between procedures 1 and 2: 4 px in 0.2 s, then it rests there
+        b0 = gt[0][1] + 10
+        bump = np.array([4.0, 1.0]) * min_jerk(6)[:, None]
+        pixels[b0 : b0 + 6, g3] += bump
+        pixels[b0 + 6 :, g3] += bump[-1]
+        # a second bump of gear3 during procedure 2 (shaft1 moving), back and forth within 0.2 s
+        b1 = gt[1][0] + 15
+        pixels[b1 : b1 + 6, g3] += np.array([0.0, 5.0]) * np.sin(np.linspace(0, np.pi, 6))[:, None]
+        # occlusion jitter while the hand works at the reference: the occluded neighbour jitters more than O⊥
+        a, b = gt[2][1] - 30, gt[2][1]
+        noise[a:b, g2] *= 8.0
+        noise[a:b, s1] *= 4.0
+        # brief loss (4 frames, interpolated) of shaft1 in mid-flight, with NaN pixels
+        m = (gt[1][0] + gt[1][1]) // 2
+        valid[m : m + 4, s1] = False
+        pixels[m : m + 4, s1] = np.nan
+        # long loss (1 s) of resting gear3 during procedure 4; it re-appears 6 px off (tracker re-init bias)
+        a = gt[3][0] + 5
+        valid[a : a + 30, g3] = False
+        pixels[a + 30 :, g3] += np.array([6.0, 0.0])
+        # long loss (0.4 s) of gear2 in mid-flight: its own procedure must not split
+        m = (gt[4][0] + gt[4][1]) // 2
+        valid[m : m + 12, g2] = False
+    return Demo(pixels=pixels + noise, valid=valid, gt=gt)
+
+
+def iou(a: tuple[int, int], b: tuple[int, int]) -> float:
+    inter = max(0, min(a[1], b[1]) - max(a[0], b[0]))
+    return inter / (max(a[1], b[1]) - min(a[0], b[0]))
+
+
+def run(demo: Demo, **cfg):
+    return detect_procedures(demo.pixels, demo.valid, LABELS, FPS, KineticEnergyConfig(**cfg))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_intervals_and_chain_recovered_with_disturbances(seed):
+    demo = make_demo(seed)
+    seg = run(demo)
+    got = [(p.i_start, p.i_end, p.target, p.reference) for p in seg.procedures]
+    assert [g[2:] for g in got] == [g[2:] for g in demo.gt]
+    for (a, b, *_), (ga, gb, *_) in zip(got, demo.gt):
+        assert iou((a, b), (ga, gb)) > 0.9
+    # the bumped / occluded / re-appearing resting parts never start a motion run of their own. Regression:
+    # Savitzky–Golay edge blips on both sides of gear3's long loss were bridged into a "motion" run.
+    assert not seg.moving[:, LABELS.index("gear3")][: demo.gt[5][0]].any()
+    assert not seg.moving[:, LABELS.index("gear2")][: demo.gt[4][0]].any()
+
+
+def test_short_real_pause_separates_two_procedures():
+    demo = make_demo(3)
+    seg = run(demo)
+    p3, p4 = seg.procedures[2], seg.procedures[3]
+    assert (p3.target, p4.target) == ("gear1", "shaft2")
+    assert p4.i_start > p3.i_end  # the 0.3 s rest between them stays a separation
+
+
+def test_energy_rule_keeps_paper_behaviour_available():
+    seg = run(make_demo(0), reference_rule="energy")
+    assert [p.target for p in seg.procedures] == [o[0] for o in ORDER]
+    # O+ is untouched by the rule; O⊥ is the second largest accumulated energy (Algorithm 1, step 11)
+    for p in seg.procedures:
+        others = {k: v for k, v in p.energy.items() if k != p.target}
+        assert p.reference == max(others, key=others.get)
+
+
+def test_stacked_reference_resolved_to_the_support():
+    seg = run(make_demo(0))
+    last = seg.procedures[-1]
+    # gear3 ends nearer to gear2 (5 px) than to shaft2 (10 px), but gear2 sits on shaft2's axis
+    assert last.final_distance_px["gear2"] < last.final_distance_px["shaft2"]
+    assert last.reference == "shaft2"
+
+
+def test_support_beside_its_reference_is_not_substituted():
+    # shaft1 stands 10 px off the baseplate's centre (beside it, not on its axis); gear1 ends 5 px over shaft1
+    # and 15 px from the baseplate, so both are candidates, but only a co-axial sleeve yields to its support
+    order = [ORDER[0], ("shaft1", "baseplate", (-3, -10), 1.5, 1.0), *ORDER[2:]]
+    seg = run(make_demo(0, order=order))
+    p = seg.procedures[2]
+    assert p.target == "gear1" and set(p.reference_candidates) == {"shaft1", "baseplate"}
+    assert p.reference == "shaft1"
+
+
+def test_power_form_of_eq16_also_segments():
+    demo = make_demo(0)
+    seg = run(demo, energy_form="power")
+    assert [p.target for p in seg.procedures] == [o[0] for o in ORDER]
+    for p, (ga, gb, *_) in zip(seg.procedures, demo.gt):
+        assert iou((p.i_start, p.i_end), (ga, gb)) > 0.8
+
+
+def test_outputs_for_fig3(tmp_path):
+    demo = make_demo(0)
+    seg = run(demo)
+    T, n = demo.valid.shape
+    assert seg.energy_per_part.shape == (T, n) and seg.energy_total.shape == (T,) and seg.active.shape == (T,)
+    assert np.isfinite(seg.energy_per_part).all() and (seg.energy_per_part >= 0).all()
+    assert seg.active.sum() == sum(p.i_end - p.i_start for p in seg.procedures)
+    for p in seg.procedures:
+        assert p.t_start == pytest.approx(p.i_start / FPS) and p.t_end - p.t_start >= 0.5
+        assert set(p.final_distance_px) == set(LABELS) - {p.target}
+        json.dumps(p.to_dict(), allow_nan=False)
+    plot_energy(seg, tmp_path / "energy.png")
+    assert (tmp_path / "energy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_zero_motion_raises_clear_error():
+    demo = make_demo(0, order=[])
+    with pytest.raises(SegmentationError, match="no procedure found"):
+        run(demo)
+    still = np.broadcast_to(np.array([[100.0, 100.0]] * len(LABELS)), (90, len(LABELS), 2))
+    with pytest.raises(SegmentationError, match="no procedure found"):
+        detect_procedures(still, np.ones((90, len(LABELS)), bool), LABELS, FPS)
+
+
+def test_expected_procedures_mismatch_is_reported():
+    demo = make_demo(0)
+    with pytest.raises(SegmentationError, match="expected 5 procedures, found 6: gear0→baseplate") as err:
+        detect_procedures(demo.pixels, demo.valid, LABELS, FPS, expected_procedures=5)
+    assert len(err.value.segmentation.procedures) == 6  # still there for a plot
+
+
+def test_noise_free_input_has_no_zero_threshold_problem():
+    demo = make_demo(0, noise_px=0.0, disturbances=False)
+    seg = run(demo)
+    assert [(p.target, p.reference) for p in seg.procedures] == [o[:2] for o in ORDER]
+
+
+def test_config_validation_lists_valid_values():
+    with pytest.raises(ValueError, match="valid: energy, energy\\+proximity"):
+        KineticEnergyConfig(reference_rule="nearest")
+    with pytest.raises(ValueError, match="t_hat_s must be > 0"):
+        KineticEnergyConfig(t_hat_s=0)
+    with pytest.raises(ValueError, match="masses must be > 0"):
+        KineticEnergyConfig(masses={"gear0": -1.0})
+    with pytest.raises(ValueError, match="unknown parts"):
+        run(make_demo(0), masses={"gear9": 1.0})
+    assert replace(KineticEnergyConfig(), t_hat_s=0.7).t_hat_s == 0.7
