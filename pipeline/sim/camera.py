@@ -64,12 +64,12 @@ class CameraConfig:
     cy: float | None = None
     T_world_cam: np.ndarray = field(default_factory=lambda: look_at(DEFAULT_EYE, DEFAULT_TARGET))
     # Clipping planes, m. EGL on Mesa has a 16-bit depth buffer: near = 0.2 keeps its steps below
-    # 0.1 mm at 1.2 m (near = 0.05 gave 0.4 mm). Nothing hit nearer than far reads 0 (no return).
+    # 0.1 mm at 1.2 m (near = 0.05 gave 0.4 mm). A pixel that hits nothing before far reads 0.
     near: float = 0.2
     far: float = 3.5
     depth_noise: bool = True
     fps: float = 30.0
-    renderer: str = "auto"  # "auto": EGL if it runs on a GPU, else TinyRenderer; "egl"; "tiny"
+    renderer: str = "auto"  # "auto": EGL where its plugin loads, else TinyRenderer; "egl"; "tiny"
     noise_sigma0_m: float = 0.0012  # axial σ(z) = σ0 + k (z - 0.4 m)² (Nguyen et al. 2012)
     noise_k_per_m: float = 0.0019
     quantum_m: float = 0.001  # the sensor reports whole millimetres
