@@ -23,7 +23,7 @@ import numpy as np
 from pipeline import geometry as G
 from pipeline.errors import UserError
 
-DEPTH_SCALE_M = 1.0 / 5000.0  # TUM's depth factor: 0.2 mm per unit, up to 13 m
+TUM_DEPTH_SCALE_M = 1.0 / 5000.0  # TUM depth factor 5000 (0.2 mm); ours states its scale in camera.json
 JPEG_QUALITY = 95
 CAMERA_FIELDS = ("fx", "fy", "cx", "cy", "width", "height", "depth_scale", "T_base_cam", "fps")
 
@@ -62,14 +62,14 @@ class CameraInfo:
                    int(d["height"]), float(d["depth_scale"]), T, float(d.get("fps", 30.0)))
 
 
-def encode_depth(depth_m: np.ndarray, scale: float = DEPTH_SCALE_M) -> np.ndarray:
+def encode_depth(depth_m: np.ndarray, scale: float = TUM_DEPTH_SCALE_M) -> np.ndarray:
     """Metric depth → uint16 units (0 stays invalid; beyond range is clipped to invalid)."""
     units = np.round(np.nan_to_num(depth_m, nan=0.0) / scale)
     units[(units < 0) | (units > 65535)] = 0
     return units.astype(np.uint16)
 
 
-def write_frame(folder: Path, i: int, rgb: np.ndarray, depth_m: np.ndarray, scale: float = DEPTH_SCALE_M) -> None:
+def write_frame(folder: Path, i: int, rgb: np.ndarray, depth_m: np.ndarray, scale: float = TUM_DEPTH_SCALE_M) -> None:
     ok1 = cv2.imwrite(str(folder / "rgb" / f"{i:06d}.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                       [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     ok2 = cv2.imwrite(str(folder / "depth" / f"{i:06d}.png"), encode_depth(depth_m, scale))
