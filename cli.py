@@ -37,6 +37,10 @@ def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
                    help=f"random seed; the same seed gives the same result (default: {default})")
 
 
+def _force(p: argparse.ArgumentParser) -> None:
+    _force(p)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="cli.py", description=__doc__.split("\n\n")[0].strip(),
                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -55,21 +59,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=("general", "clutter"), default="general",
                    help="initial part layout: random non-overlapping (general) or among distractors and "
                         "occluders (clutter) (default: general)")
-    p.add_argument("--force", action="store_true", help="replace the output folder if it exists and is not empty")
+    _force(p)
 
     p = sub.add_parser("replay", help="object-centric representation of a recorded RGB-D video + overlay video",
                        description="Run detector + 6-DoF tracker over a recording (ours or TUM RGB-D with camera.json) "
                                    "and write repr/representation.npz and an overlay video.")
     p.add_argument("demo_dir", type=Path, help="recording folder (ours, or a TUM RGB-D folder with camera.json)")
     p.add_argument("--out", type=Path, required=True, help="output folder (representation.npz + overlay video)")
-    p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+    _force(p)
 
     p = sub.add_parser("learn", help="segment the demo, build the procedure chain and the DMPs → skill.json",
                        description="Representation (if absent) → kinetic-energy segmentation → procedure chain with "
                                    "goal and grasp poses → Cartesian DMP / DA-DMP per procedure → skill.json + plots.")
     p.add_argument("demo_dir", type=Path, help="recording folder")
     p.add_argument("--out", type=Path, required=True, help="output folder for skill/ (skill.json + plots)")
-    p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+    _force(p)
 
     p = sub.add_parser("execute", help="run a learned skill on new random layouts with the simulated UR5",
                        description="Closed-loop execution (Algorithm 2 of the paper) of skill.json on N new layouts.")
@@ -81,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="layout scenario (default: general)")
     p.add_argument("--open-loop", action="store_true",
                    help="the paper's ablation: no re-observation of the part after grasping")
-    p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+    _force(p)
 
     p = sub.add_parser("synth", help="domain-randomised synthetic detector dataset (COCO json + images)")
     p.add_argument("--out", type=Path, required=True, help="dataset folder")
