@@ -38,7 +38,7 @@ def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
 
 
 def _force(p: argparse.ArgumentParser) -> None:
-    _force(p)
+    p.add_argument("--force", action="store_true", help="replace the output folder if it exists and is not empty")
 
 
 def build_parser() -> argparse.ArgumentParser:
