@@ -365,7 +365,7 @@ def _choose_reference(
     O⊥ barely moves in a real demo, so its accumulated energy is mostly tracker noise (worst for the parts the
     hand occludes) and the paper's second largest is close to a coin toss. The part O+ comes to rest on is the
     stronger cue. energy+proximity: (1) candidates are the parts within proximity_tie_px of the nearest one;
-    (2) a candidate placed earlier onto another candidate and resting on its axis (it ended within coaxial_px
+    (2) a candidate placed earlier onto a support and resting on its axis (it ended within coaxial_px
     of it: a gear on a shaft, not a shaft beside the baseplate's centre) is replaced by that support, since
     what lands on the sleeve lands on its support (gear3 ends over gear2 → shaft2); (3) the paper's energy cue
     then decides, counted only inside real motion runs (a reference held or pushed along with O+), and with no
@@ -383,8 +383,9 @@ def _choose_reference(
         changed = False
         for p in done:
             c, r = labels.index(p.target), labels.index(p.reference)
-            if c in cand and r in cand and p.final_distance_px.get(p.reference, np.inf) <= cfg.coaxial_px:
+            if c in cand and p.final_distance_px.get(p.reference, np.inf) <= cfg.coaxial_px:
                 cand.discard(c)
+                cand.add(r)  # the support may sit a little farther than the tie distance (it is lower down)
                 changed = True
     ordered = sorted(cand, key=lambda k: (-acc_moving[k], dist[k]))
     return ordered[0], tuple(labels[k] for k in ordered)

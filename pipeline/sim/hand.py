@@ -22,7 +22,8 @@ THUMB_MARK = (1.0, 0.0, 1.0, 1.0)  # magenta
 INDEX_MARK = (0.0, 1.0, 1.0, 1.0)  # cyan
 PALM_BACK_M = 0.075  # palm centre behind the grasp point along −Z_H
 FINGER_RADIUS_M = 0.008
-TIP_RADIUS_M = 0.0085
+TIP_RADIUS_M = 0.0105  # larger than the finger (8 mm) so that a coloured ring of the mark shows around it
+FINGER_LENGTH_M = 0.06  # capsule length between the cap centres
 
 
 def _visual_body(client: int, shape: int, radius=0.0, half=(0, 0, 0), length=0.0, rgba=SKIN) -> int:
@@ -46,7 +47,8 @@ class Hand:
         self.shoulder = np.asarray(shoulder_world, float)
         self.palm = _visual_body(client, p.GEOM_BOX, half=(0.045, 0.012, 0.04))
         self.forearm = _visual_body(client, p.GEOM_CAPSULE, radius=0.028, length=0.20, rgba=SLEEVE)
-        self.fingers = [_visual_body(client, p.GEOM_CAPSULE, radius=FINGER_RADIUS_M, length=0.06) for _ in range(2)]
+        self.fingers = [_visual_body(client, p.GEOM_CAPSULE, radius=FINGER_RADIUS_M, length=FINGER_LENGTH_M)
+                        for _ in range(2)]
         self.knuckles = _visual_body(client, p.GEOM_BOX, half=(0.03, 0.011, 0.03))  # the folded other fingers
         self.thumb_tip = _visual_body(client, p.GEOM_SPHERE, radius=TIP_RADIUS_M, rgba=THUMB_MARK)
         self.index_tip = _visual_body(client, p.GEOM_SPHERE, radius=TIP_RADIUS_M, rgba=INDEX_MARK)
@@ -77,7 +79,11 @@ class Hand:
         thumb, index = self.fingertips_world()
         for body, tip, side in ((self.fingers[0], thumb, -1.0), (self.fingers[1], index, 1.0)):
             knuckle = palm_c + side * 0.035 * x + 0.03 * z
-            self._place(body, _capsule_T(knuckle, tip))
+            # The capsule has a fixed length: put its far cap on the fingertip (whatever the aperture), so
+            # the slightly larger mark sphere there stays visible; the near end disappears into the palm.
+            d = tip - knuckle
+            d /= np.linalg.norm(d)
+            self._place(body, _capsule_T(tip - FINGER_LENGTH_M * d, tip))
         self._place(self.thumb_tip, G.make_T(np.eye(3), thumb))
         self._place(self.index_tip, G.make_T(np.eye(3), index))
         # forearm: from the wrist (behind the palm) towards the shoulder, 0.22 m long

@@ -1,0 +1,150 @@
+"""The procedure chain (paper Sec. IV-B): per procedure, the goal pose and the object-centric demo trajectory.
+
+    >>> from pipeline.imitation.chain import chain_entry
+    >>> e = chain_entry(poses, valid, labels, proc, fps)    # proc: a segmentation Procedure
+    >>> e.T_ref_target_goal, e.demo_T, e.demo_Y             # (4, 4), (N,), (N, 7) pq of O+ in O⊥
+
+Everything comes from the tracker's camera-frame poses (representation.npz). Choices, with reasons:
+  * O⊥ does not move during its procedure (it rests on the table or is mounted), so its pose is the
+    robust mean over the whole interval plus the settle windows: averaging ~100 frames removes most of
+    the tracker's noise from every sample of the relative trajectory.
+  * Frames where O+ is lost (the hand occludes it) are filled by interpolation (positions linear,
+    orientations slerp) between the nearest tracked frames, then the trajectory is smoothed with a
+    Savitzky–Golay filter (0.2 s, order 3): the DMP should learn the motion, not the tracker's jitter.
+  * The goal T_ref_target is the mean over the rest frames after the falling edge (the part is released
+    and still). A part that is seated is coaxial with its reference, so an axis tilt below
+    ``SNAP_TILT_DEG`` is tracker error and removed (yaw, lateral offset and height stay as observed);
+    a larger tilt is kept as observed and reported.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from pipeline import geometry as G
+
+SETTLE_S = 0.3  # rest window read before the lift and after the release
+SMOOTH_S = 0.2
+SNAP_TILT_DEG = 5.0
+
+
+class ChainError(ValueError):
+    """A procedure whose parts were not tracked well enough to learn from."""
+
+
+@dataclass
+class ChainEntry:
+    target: str
+    reference: str
+    i_start: int
+    i_end: int
+    demo_T: np.ndarray  # (N,) s from 0
+    demo_Y: np.ndarray  # (N, 7) pq of O+ in O⊥
+    T_ref_target_goal: np.ndarray  # (4, 4)
+    T_cam_target_rest: np.ndarray  # (4, 4) O+ at rest just before the lift (for the grasp)
+    T_cam_ref: np.ndarray  # (4, 4) O⊥ during the procedure
+    goal_tilt_deg: float  # axis tilt of the observed goal before snapping
+    filled_frames: int  # frames of O+ interpolated inside the interval
+
+
+def mean_pose(Ts: np.ndarray) -> np.ndarray:
+    """Robust mean of poses (k, 4, 4): median translation, chordal L2 mean rotation (SVD projection)."""
+    Ts = np.asarray(Ts, float)
+    M = Ts[:, :3, :3].sum(axis=0)
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return G.make_T(R, np.median(Ts[:, :3, 3], axis=0))
+
+
+def fill_track(Ts: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Poses (k, 4, 4) with the frames where ``ok`` is False filled from their tracked neighbours."""
+    idx = np.flatnonzero(ok)
+    if len(idx) == 0:
+        raise ChainError("part never tracked in the interval")
+    k = len(Ts)
+    frames = np.arange(k)
+    pos = np.stack([np.interp(frames, idx, Ts[idx, c, 3]) for c in range(3)], axis=1)
+    q = G.quat_make_continuous(G.R_to_quat(Ts[idx, :3, :3]))
+    if len(idx) == 1:
+        quats = np.repeat(q, k, axis=0)
+    else:  # vectorised slerp between the tracked neighbours of every frame
+        nxt = np.clip(np.searchsorted(idx, frames), 1, len(idx) - 1)
+        i0, i1 = idx[nxt - 1], idx[nxt]
+        s = np.clip((frames - i0) / np.maximum(i1 - i0, 1), 0.0, 1.0)[:, None]
+        q0, q1 = q[nxt - 1], q[nxt]
+        theta = np.arccos(np.clip(np.sum(q0 * q1, axis=1, keepdims=True), -1.0, 1.0))
+        sin = np.sin(theta)
+        small = sin < 1e-6
+        w0 = np.where(small, 1.0 - s, np.sin((1.0 - s) * theta) / np.where(small, 1.0, sin))
+        w1 = np.where(small, s, np.sin(s * theta) / np.where(small, 1.0, sin))
+        quats = w0 * q0 + w1 * q1
+        quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    out = np.repeat(np.eye(4)[None], k, axis=0)
+    out[:, :3, :3] = G.quat_to_R(quats)
+    out[:, :3, 3] = pos
+    return out
+
+
+def smooth_pq(Y: np.ndarray, fps: float, window_s: float = SMOOTH_S) -> np.ndarray:
+    """Savitzky–Golay smoothing of positions and (sign-continuous) quaternions, renormalised."""
+    w = int(round(window_s * fps)) | 1
+    if len(Y) < max(w, 5):
+        return Y.copy()
+    Y = Y.copy()
+    Y[:, 3:] = G.quat_make_continuous(Y[:, 3:])
+    Y = savgol_filter(Y, w, 3, axis=0, mode="interp")
+    Y[:, 3:] /= np.linalg.norm(Y[:, 3:], axis=1, keepdims=True)
+    return Y
+
+
+def snap_coaxial(T: np.ndarray) -> tuple[np.ndarray, float]:
+    """(T with its +Z axis set to the reference's +Z when the tilt is small, tilt in degrees)."""
+    tilt = float(np.degrees(G.axis_tilt(np.eye(3), T[:3, :3])))
+    if tilt >= SNAP_TILT_DEG:
+        return T.copy(), tilt
+    x = T[:3, 0]
+    yaw = math.atan2(x[1], x[0])
+    return G.make_T(G.rot_z(yaw), T[:3, 3]), tilt
+
+
+def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float) -> ChainEntry:
+    """Goal and object-centric trajectory for one segmented procedure (``proc``: target, reference, i_start,
+    i_end); poses (T, n, 4, 4) camera-from-part, valid (T, n)."""
+    labels = list(labels)
+    jt, jr = labels.index(proc.target), labels.index(proc.reference)
+    n_frames = len(valid)
+    a, b = int(proc.i_start), int(min(proc.i_end, n_frames - 1))
+    s = max(1, int(round(SETTLE_S * fps)))
+    win = slice(max(0, a - s), min(n_frames, b + s))
+    ref_ok = valid[win, jr]
+    if ref_ok.sum() < 3:
+        raise ChainError(f"{proc.reference} (O⊥ of {proc.target}) tracked in only {int(ref_ok.sum())} frames")
+    T_cam_ref = mean_pose(poses[win, jr][ref_ok])
+    T_ref_cam = G.invert(T_cam_ref)
+
+    # The rising edge is where the energy crosses the threshold, when O+ already moves; a DMP starts at rest,
+    # so the demo trajectory starts one settle window earlier, while the hand closes on the resting part.
+    a0 = max(0, a - s)
+    seg_ok = valid[a0 : b + 1, jt]
+    if seg_ok.sum() < 0.3 * (b + 1 - a0):
+        raise ChainError(f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure")
+    Ts = fill_track(poses[a0 : b + 1, jt], seg_ok)
+    Y = G.T_to_pq(T_ref_cam[None] @ Ts)
+    Y = smooth_pq(Y, fps)
+
+    after = slice(b, min(n_frames, b + s))
+    ok_after = valid[after, jt]
+    T_goal_obs = (T_ref_cam @ mean_pose(poses[after, jt][ok_after])) if ok_after.sum() >= 2 else G.pq_to_T(Y[-1])
+    T_goal, tilt = snap_coaxial(T_goal_obs)
+
+    before = slice(max(0, a - s), a + 1)
+    ok_before = valid[before, jt]
+    T_rest = mean_pose(poses[before, jt][ok_before]) if ok_before.any() else Ts[0]
+    return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
+                      demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal,
+                      T_cam_target_rest=T_rest, T_cam_ref=T_cam_ref, goal_tilt_deg=tilt,
+                      filled_frames=int((~seg_ok).sum()))

@@ -1,0 +1,191 @@
+"""``learn``: one demonstration → the skill (procedure chain, goals, grasps, DMPs) in ``skill.json``.
+
+    python cli.py learn runs/d0/demo --out runs/d0/skill
+
+Data flow::
+
+    demo/ (RGB-D)  ──replay if absent──►  repr/representation.npz  (pixels, poses, valid per part)
+        │                                      │ Algorithm 1 (segmentation.py)
+        │                                      ▼
+        │                               procedures: O+, O⊥, [i_start, i_end)
+        │ colour + depth at t_start            │ chain.py: goal T_ref_target, demo trajectory in O⊥
+        └──────────► grasp.py: fingertips ─────┤
+                                               ▼ dmp.py: Cartesian DMP per procedure
+                                          skill/skill.json + plots/
+
+Only camera data (through the representation) is used; the recording's gt/ is never read here.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import geometry as G
+from pipeline.errors import UserError
+from pipeline.imitation.chain import ChainError, chain_entry
+from pipeline.imitation.dmp import CartesianDMP
+from pipeline.imitation.grasp import grasp_from_demo
+from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, detect_procedures, plot_energy
+from pipeline.imitation.skill import Skill, SkillProcedure
+from pipeline.io.atomic import atomic_dir, check_output_dir
+from pipeline.io.recording import Recording
+from pipeline.product import PART_NAMES, load_assembly
+from pipeline.report import table
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    """Settings of ``learn``; every default lives here."""
+
+    segmentation: KineticEnergyConfig = field(default_factory=KineticEnergyConfig)
+    n_weights: int = 25  # N_bf of the paper
+    # Least squares on the paper's basis instead of Eq. (9)'s per-basis LWR: ~50x smaller reproduction error
+    # (bench dmp), and execution inserts with tenths-of-a-millimetre clearances. "lwr" gives the paper's.
+    regression: str = "lstsq"
+    grasp_window_s: float = 1.0  # frames before t_start searched for the fingertips (the hand is closed, still)
+    grasp_stride: int = 3
+
+
+@dataclass
+class RepresentationArrays:
+    labels: list[str]
+    t: np.ndarray  # (T,)
+    pixels: np.ndarray  # (T, n, 2)
+    poses: np.ndarray  # (T, n, 4, 4)
+    valid: np.ndarray  # (T, n)
+
+
+def load_representation(path: Path) -> RepresentationArrays:
+    """Read representation.npz (DESIGN.md) with the checks ``learn`` needs; UserError otherwise."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            r = RepresentationArrays([str(x) for x in z["labels"]], z["t"].astype(float), z["pixels"].astype(float),
+                                     z["poses"].astype(float), z["valid"].astype(bool))
+    except (OSError, KeyError, ValueError) as e:
+        raise UserError(f"{path} is not a readable representation ({type(e).__name__}: {e})") from None
+    T, n = r.valid.shape
+    if r.pixels.shape != (T, n, 2) or r.poses.shape != (T, n, 4, 4) or len(r.labels) != n or len(r.t) != T:
+        raise UserError(f"{path}: inconsistent shapes (valid {r.valid.shape}, pixels {r.pixels.shape}, "
+                        f"poses {r.poses.shape}, {len(r.labels)} labels, {len(r.t)} times)")
+    unknown = sorted(set(r.labels) - set(PART_NAMES))
+    if unknown:
+        raise UserError(f"{path}: unknown parts {', '.join(unknown)}")
+    bad = r.valid & ~(np.isfinite(r.poses).all(axis=(2, 3)) & np.isfinite(r.pixels).all(axis=2))
+    if bad.any():
+        log.warning("%d valid entries with NaN poses or pixels are treated as lost", int(bad.sum()))
+        r.valid &= ~bad
+    seen = r.valid.any(axis=0)
+    if not seen.any():
+        raise UserError(f"{path}: no part was tracked in any frame")
+    return r
+
+
+@cache
+def cad_height_m(name: str) -> float:
+    import trimesh
+
+    return float(trimesh.load(load_assembly().parts[name].mesh, force="mesh").bounds[1, 2])
+
+
+def check_chain(procs) -> None:
+    """A chain that can be an assembly of these parts: each part moved once, onto a part that is already in place
+    (one never moved in the demo, or one moved earlier)."""
+    n_max = len(PART_NAMES) - 1
+    found = "; ".join(f"{p.target}→{p.reference} {p.t_start:.1f}–{p.t_end:.1f} s" for p in procs)
+    if not 1 <= len(procs) <= n_max:
+        raise UserError(f"found {len(procs)} procedures, expected 1 to {n_max}: {found}")
+    moved = [p.target for p in procs]
+    dup = sorted({m for m in moved if moved.count(m) > 1})
+    if dup:
+        raise UserError(f"found {len(procs)} procedures, but {', '.join(dup)} is moved more than once: {found}")
+    for k, p in enumerate(procs):
+        if p.reference in moved[k + 1 :]:
+            raise UserError(f"procedure {k + 1} puts {p.target} onto {p.reference}, which is only placed later: "
+                            f"{found}")
+
+
+def representation_path(demo_dir: Path) -> Path:
+    return Path(demo_dir).parent / "repr" / "representation.npz"
+
+
+def ensure_representation(demo_dir: Path, progress: bool = True) -> Path:
+    """The demo's representation; runs ``replay`` (detector + tracker) into ``<demo>/../repr`` when absent."""
+    path = representation_path(demo_dir)
+    if path.is_file():
+        return path
+    from pipeline.representation.replay import replay  # heavy: only when needed
+
+    print(f"no representation at {path}: running replay first")
+    replay(Path(demo_dir), path.parent, force=False, progress=progress)
+    return path
+
+
+def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool = False,
+          repr_path: Path | None = None, progress: bool = True) -> Skill:
+    """Learn the skill from a recording and write ``out/skill.json`` + ``out/plots/`` atomically."""
+    cfg = cfg or LearnConfig()
+    t0 = time.perf_counter()
+    check_output_dir(out, force)
+    rec = Recording(demo_dir)
+    rec.check()
+    repr_path = Path(repr_path) if repr_path else ensure_representation(demo_dir, progress)
+    rep = load_representation(repr_path)
+    if len(rep.t) != len(rec):
+        raise UserError(f"{repr_path} has {len(rep.t)} frames but the recording has {len(rec)}")
+    fps = float(rec.camera.fps)
+    try:
+        seg = detect_procedures(rep.pixels, rep.valid, rep.labels, fps, cfg.segmentation)
+    except SegmentationError as e:
+        raise UserError(str(e)) from None
+    check_chain(seg.procedures)
+    K = rec.camera.K
+    procedures: list[SkillProcedure] = []
+    rows = []
+    for k, proc in enumerate(seg.procedures):
+        try:
+            e = chain_entry(rep.poses, rep.valid, rep.labels, proc, fps)
+        except ChainError as err:
+            raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
+        jt = rep.labels.index(proc.target)
+        lo = max(0, e.i_start - int(round(cfg.grasp_window_s * fps)))
+        idx = [i for i in range(lo, e.i_start + 1, cfg.grasp_stride) if rep.valid[i, jt]]
+        frames = [f for f in (rec.frame(i) for i in idx) if f[0] is not None]
+        uv = np.nanmedian(rep.pixels[idx, jt], axis=0) if idx else rep.pixels[e.i_start, jt]
+        grasp = grasp_from_demo(frames, K, e.T_cam_target_rest, uv, cad_height_m(proc.target))
+        dmp = CartesianDMP(n_weights=cfg.n_weights, regression=cfg.regression).imitate(e.demo_T, e.demo_Y)
+        _, Y_rep = dmp.configure().open_loop(e.demo_T)
+        err_mm = 1000 * float(np.linalg.norm(Y_rep[:, :3] - e.demo_Y[:, :3], axis=1).max())
+        err_deg = float(np.degrees(np.max([np.linalg.norm(G.quat_error(a, b))
+                                           for a, b in zip(Y_rep[:, 3:], e.demo_Y[:, 3:])])))
+        procedures.append(SkillProcedure(
+            target=proc.target, reference=proc.reference, t_start=proc.t_start, t_end=proc.t_end,
+            goal_pose=e.T_ref_target_goal, grasp_pose=grasp.T_target_tcp, grasp_source=grasp.source,
+            demo_T=e.demo_T, demo_Y=e.demo_Y, dmp_params=dmp.to_params(),
+            grasp_detail={**grasp.detail, "goal_tilt_deg_observed": e.goal_tilt_deg,
+                          "filled_frames": e.filled_frames, "dmp_reproduction_mm": err_mm,
+                          "dmp_reproduction_deg": err_deg}))
+        g = e.T_ref_target_goal[:3, 3] * 1000
+        rows.append([k + 1, proc.target, proc.reference, f"{proc.t_start:.2f}", f"{proc.t_end:.2f}",
+                     f"{g[0]:+.1f} {g[1]:+.1f} {g[2]:+.1f}", grasp.source, f"{err_mm:.2f}"])
+    skill = Skill(procedures=procedures, fps=fps, source=str(demo_dir),
+                  segmentation={"threshold": seg.threshold, "intervals": seg.intervals,
+                                "procedures": [p.to_dict() for p in seg.procedures]})
+    with atomic_dir(out, force=force) as tmp:
+        skill.save(tmp / "skill.json")
+        (tmp / "plots").mkdir()
+        plot_energy(seg, tmp / "plots" / "kinetic_energy.png")
+        from pipeline.imitation.plots import plot_procedures
+
+        plot_procedures(skill, tmp / "plots" / "procedures.png")
+    print(table(["#", "O+", "O⊥", "t_start s", "t_end s", "goal in O⊥ (mm)", "grasp", "DMP err mm"], rows))
+    print(f"learned {len(procedures)} procedures from {len(rec)} frames ({len(rec) / fps:.1f} s) in "
+          f"{time.perf_counter() - t0:.1f} s → {out}")
+    return skill

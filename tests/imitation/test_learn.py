@@ -1,0 +1,173 @@
+"""learn's parts on constructed inputs: chain (goal, trajectory, gaps), grasp from fingertip marks, skill file."""
+
+import json
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline import geometry as G
+from pipeline.errors import UserError
+from pipeline.imitation.chain import chain_entry, fill_track, mean_pose, snap_coaxial
+from pipeline.imitation.dmp import CartesianDMP
+from pipeline.imitation.grasp import fingertips_in_frame, grasp_from_demo
+from pipeline.imitation.learn import check_chain
+from pipeline.imitation.skill import Skill, SkillProcedure, load_skill
+
+K = G.intrinsics_matrix(600.0, 600.0, 319.5, 239.5)
+FPS = 30.0
+
+
+def _min_jerk(s):
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def _scene(rng, noise_m=0.0):
+    """Reference at rest 0.9 m in front of the camera; target lifted from the table and put onto it."""
+    T_cam_world = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(-120)), [0.0, 0.1, 0.9])
+    T_w_ref = G.make_T(G.rot_z(0.3), [0.0, 0.0, 0.0])
+    T_ref_goal = G.make_T(G.rot_z(0.7), [0.03, -0.01, 0.012])
+    start = G.make_T(G.rot_z(-0.4), [0.15, 0.08, 0.0])
+    n, a, b = 200, 40, 160
+    poses = np.zeros((n, 2, 4, 4))
+    for i in range(n):
+        s = _min_jerk(np.clip((i - a) / (b - a), 0, 1))
+        p = (1 - s) * start[:3, 3] + s * T_ref_goal[:3, 3] + np.array([0, 0, 0.08 * np.sin(np.pi * s)])
+        yaw = -0.4 + s * 1.1
+        T_ref_t = G.make_T(G.rot_z(yaw), p)
+        poses[i, 0] = T_cam_world @ T_w_ref
+        poses[i, 1] = T_cam_world @ T_w_ref @ T_ref_t
+    poses[:, :, :3, 3] += rng.normal(0, noise_m, (n, 2, 3))
+    valid = np.ones((n, 2), bool)
+    proc = SimpleNamespace(target="gear0", reference="baseplate", i_start=a + 3, i_end=b)
+    return poses, valid, proc, T_ref_goal
+
+
+def test_chain_recovers_goal_and_relative_trajectory():
+    poses, valid, proc, T_ref_goal = _scene(np.random.default_rng(0), noise_m=0.0005)
+    e = chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS)
+    assert np.linalg.norm(e.T_ref_target_goal[:3, 3] - T_ref_goal[:3, 3]) < 0.5e-3
+    assert G.rotation_distance(e.T_ref_target_goal[:3, :3], T_ref_goal[:3, :3]) < np.radians(0.5)
+    assert e.demo_Y.shape == (len(e.demo_T), 7) and np.isclose(e.demo_T[1] - e.demo_T[0], 1 / FPS)
+    # starts at rest before the lift (one settle window before the rising edge), ends at the goal
+    assert np.linalg.norm(e.demo_Y[0, :3] - np.array([0.15, 0.08, 0.0])) < 2e-3
+    assert np.linalg.norm(e.demo_Y[-1, :3] - T_ref_goal[:3, 3]) < 2e-3
+
+
+def test_chain_fills_a_loss_and_refuses_an_unseen_part():
+    poses, valid, proc, T_ref_goal = _scene(np.random.default_rng(1))
+    valid[80:110, 1] = False  # the hand hides the part for a second
+    poses[80:110, 1] = np.nan
+    e = chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS)
+    assert e.filled_frames == 30 and np.all(np.isfinite(e.demo_Y))
+    valid[:, 0] = False
+    with pytest.raises(ValueError, match="baseplate"):
+        chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS)
+
+
+def test_fill_track_interpolates_rotation_and_position():
+    T0, T1 = G.make_T(G.rot_z(0.0), [0, 0, 0]), G.make_T(G.rot_z(1.0), [1, 0, 0])
+    Ts = np.stack([T0, T0, T1])
+    out = fill_track(Ts, np.array([True, False, True]))
+    assert np.allclose(out[1, :3, 3], [0.5, 0, 0])
+    assert np.isclose(G.rotation_distance(out[1, :3, :3], G.rot_z(0.5)), 0, atol=1e-9)
+
+
+def test_mean_pose_and_coaxial_snap():
+    rng = np.random.default_rng(2)
+    Ts = np.stack([G.make_T(G.rotvec_to_R(rng.normal(0, 0.01, 3)) @ G.rot_z(0.5), rng.normal(0, 1e-3, 3))
+                   for _ in range(200)])
+    M = mean_pose(Ts)
+    assert G.rotation_distance(M[:3, :3], G.rot_z(0.5)) < 0.003 and np.linalg.norm(M[:3, 3]) < 5e-4
+    tilted = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(2)) @ G.rot_z(0.5), [0, 0, 0.01])
+    snapped, tilt = snap_coaxial(tilted)
+    assert np.isclose(tilt, 2.0, atol=1e-6) and np.allclose(snapped[:3, 2], [0, 0, 1])
+    assert G.rotation_distance(snapped[:3, :3], G.rot_z(0.5)) < np.radians(0.1)
+    big = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(20)), [0, 0, 0])
+    assert np.allclose(snap_coaxial(big)[0], big)  # a real tilt is kept
+
+
+def _tips_image(thumb_cam, index_cam, size=(480, 640)):
+    """A grey image with a magenta and a cyan disc where the tips project, and a depth map of a plane."""
+    rgb = np.full((*size, 3), 120, np.uint8)
+    depth = np.full(size, 0.9, np.float32)
+    for p, colour in ((thumb_cam, (255, 0, 255)), (index_cam, (0, 255, 255))):
+        uv = np.round(G.project(K, p)).astype(int)
+        cv2.circle(rgb, tuple(int(x) for x in uv), 6, colour, -1)
+        cv2.circle(depth, tuple(int(x) for x in uv), 6, float(p[2] - 0.0105), -1)
+    return rgb, depth
+
+
+def test_fingertips_found_and_grasp_across_the_part():
+    T_cam_part = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(-120)) @ G.rot_z(0.4), [0.02, 0.05, 0.9])
+    thumb_p, index_p = np.array([-0.03, 0.004, 0.006]), np.array([0.03, -0.004, 0.006])
+    thumb_c, index_c = (G.transform_points(T_cam_part, x) for x in (thumb_p, index_p))
+    rgb, depth = _tips_image(thumb_c, index_c)
+    th, ix = fingertips_in_frame(rgb, depth, K, G.project(K, T_cam_part[:3, 3]))
+    assert np.linalg.norm(th - thumb_c) < 3e-3 and np.linalg.norm(ix - index_c) < 3e-3
+    g = grasp_from_demo([(rgb, depth)] * 4, K, T_cam_part, G.project(K, T_cam_part[:3, 3]), cad_height_m=0.012)
+    assert g.source == "hand"
+    T = g.T_target_tcp
+    assert np.linalg.norm(T[:3, 3] - 0.5 * (thumb_p + index_p)) < 3e-3
+    assert np.allclose(T[:3, 2], [0, 0, -1])  # approach along the assembly axis, from above
+    d = (index_p - thumb_p)[:2] / np.linalg.norm((index_p - thumb_p)[:2])
+    assert abs(abs(T[:2, 1] @ d) - 1) < 0.02  # fingers close along the thumb→index line
+    assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
+
+
+def test_grasp_falls_back_to_cad_without_marks():
+    rgb, depth = np.full((480, 640, 3), 120, np.uint8), np.full((480, 640), 0.9, np.float32)
+    g = grasp_from_demo([(rgb, depth)] * 4, K, G.make_T(np.eye(3), [0, 0, 0.9]), np.array([320.0, 240.0]), 0.012)
+    assert g.source == "cad" and np.allclose(g.T_target_tcp[:3, 3], [0, 0, 0.006])
+
+
+def _procedure(target="gear0", reference="baseplate"):
+    T = np.linspace(0, 2, 61)
+    s = _min_jerk(T / 2)
+    Y = np.zeros((61, 7))
+    Y[:, 0], Y[:, 2], Y[:, 3] = 0.1 * (1 - s), 0.05 * np.sin(np.pi * s), 1.0
+    dmp = CartesianDMP(n_weights=10, regression="lstsq").imitate(T, Y)
+    return SkillProcedure(target=target, reference=reference, t_start=1.0, t_end=3.0, goal_pose=G.pq_to_T(Y[-1]),
+                          grasp_pose=G.make_T(np.diag([1.0, -1.0, -1.0]), [0, 0, 0.006]), grasp_source="hand",
+                          demo_T=T, demo_Y=Y, dmp_params=dmp.to_params())
+
+
+def test_skill_round_trip_and_dmp(tmp_path):
+    skill = Skill(procedures=[_procedure()], fps=30.0, source="demo")
+    skill.save(tmp_path / "skill.json")
+    back = load_skill(tmp_path)
+    p = back.procedures[0]
+    assert back.order == ["gear0"] and p.grasp_source == "hand"
+    assert np.allclose(p.goal_pose, skill.procedures[0].goal_pose)
+    _, Y = p.dmp.plan(start=G.T_to_pq(G.make_T(G.rot_z(0.0), [0.0, 0.1, 0.0])), goal=p.goal_pq)
+    assert np.linalg.norm(Y[-1, :3] - p.goal_pq[:3]) < 2e-3
+
+
+def test_skill_file_errors(tmp_path):
+    with pytest.raises(UserError, match="no skill file"):
+        load_skill(tmp_path)
+    d = Skill(procedures=[_procedure()], fps=30.0).to_dict()
+    (tmp_path / "skill.json").write_text(json.dumps({**d, "version": 7}))
+    with pytest.raises(UserError, match="version 7"):
+        load_skill(tmp_path)
+    d["procedures"][0]["target"] = "gear9"
+    (tmp_path / "skill.json").write_text(json.dumps(d))
+    with pytest.raises(UserError, match="gear9"):
+        load_skill(tmp_path)
+    (tmp_path / "skill.json").write_text("{not json")
+    with pytest.raises(UserError, match="not a readable"):
+        load_skill(tmp_path)
+
+
+def test_chain_check_refuses_impossible_chains():
+    P = lambda t, r: SimpleNamespace(target=t, reference=r, t_start=0.0, t_end=1.0)  # noqa: E731
+    check_chain([P("gear0", "baseplate"), P("shaft1", "baseplate"), P("gear1", "shaft1")])
+    with pytest.raises(UserError, match="found 0 procedures"):
+        check_chain([])
+    with pytest.raises(UserError, match="more than once"):
+        check_chain([P("gear0", "baseplate"), P("gear0", "baseplate")])
+    with pytest.raises(UserError, match="only placed later"):
+        check_chain([P("gear1", "shaft1"), P("shaft1", "baseplate")])
+    with pytest.raises(UserError, match="found 7 procedures"):
+        check_chain([P(f"p{k}", "baseplate") for k in range(7)])
