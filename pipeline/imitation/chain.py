@@ -19,6 +19,7 @@ Everything comes from the tracker's camera-frame poses (representation.npz). Cho
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -30,6 +31,7 @@ from pipeline import geometry as G
 SETTLE_S = 0.3  # rest window read before the lift and after the release
 SMOOTH_S = 0.2
 SNAP_TILT_DEG = 5.0
+COAXIAL_M = 0.004  # O+ this close to a part's axis sits on it (clearances are tenths of a mm, tracking ~1 mm)
 
 
 class ChainError(ValueError):
@@ -109,6 +111,47 @@ def snap_coaxial(T: np.ndarray) -> tuple[np.ndarray, float]:
     x = T[:3, 0]
     yaw = math.atan2(x[1], x[0])
     return G.make_T(G.rot_z(yaw), T[:3, 3]), tilt
+
+
+def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float,
+                      lateral_m: float = COAXIAL_M) -> list:
+    """O⊥ checked in 3-D (beyond the paper's step 11, which reads pixel energies only).
+
+    Pixel positions of stacked parts are ambiguous (a gear 2 cm up a shaft can project onto the baseplate's
+    centre). With the tracked poses: the parts whose +Z axis passes within ``lateral_m`` of O+'s origin at
+    rest after the procedure, and that O+ sits on or above, are its coaxial supports; a support that was
+    itself mounted coaxially on another one earlier (a gear on a shaft) is replaced by that one, since what
+    lands on the gear's sleeve is mounted on the shaft. When no part is coaxial (a shaft in a plate's hole,
+    a gear on the plate's peg) the segmentation's O⊥ stays.
+    """
+    labels = list(labels)
+    s = max(1, int(round(SETTLE_S * fps)))
+    out, coaxial_ref = [], {}
+    for proc in procs:
+        a, b = int(proc.i_end), min(len(valid), int(proc.i_end) + s)
+        jt = labels.index(proc.target)
+        ok_t = valid[a:b, jt]
+        cands = []
+        if ok_t.any():
+            p_t = mean_pose(poses[a:b, jt][ok_t])[:3, 3]
+            for j, name in enumerate(labels):
+                ok = valid[a:b, j]
+                if j == jt or not ok.any():
+                    continue
+                T = mean_pose(poses[a:b, j][ok])
+                d = p_t - T[:3, 3]
+                along = float(d @ T[:3, 2])
+                if along > -0.002 and np.linalg.norm(d - along * T[:3, 2]) < lateral_m:
+                    cands.append(name)
+        cands = {coaxial_ref.get(c, c) for c in cands}
+        if len(cands) == 1:
+            ref, coaxial = cands.pop(), True
+        else:  # none, or ambiguous in 3-D too: the segmentation's choice
+            ref, coaxial = proc.reference, proc.reference in cands
+        if coaxial:
+            coaxial_ref[proc.target] = ref
+        out.append(dataclasses.replace(proc, reference=ref) if ref != proc.reference else proc)
+    return out
 
 
 def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float) -> ChainEntry:

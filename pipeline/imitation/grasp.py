@@ -36,6 +36,7 @@ TIP_RADIUS_M = 0.0105  # radius of the fingertip marks: the camera sees their su
 MIN_BLOB_PX = 4
 SEARCH_RADIUS_PX = 90.0  # at grasp the fingertips are at the part: ~6 px per cm at the default camera
 MIN_FRAMES = 3
+CLOSED_TOL_M = 0.005
 
 
 @dataclass
@@ -97,29 +98,36 @@ def cad_grasp(height_m: float) -> Grasp:
     return Grasp(T, "cad", {"reason": "fingertips not seen near the part"})
 
 
-def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray, T_cam_part: np.ndarray,
-                    uv_part: np.ndarray, cad_height_m: float) -> Grasp:
-    """Grasp from the frames around t_start (the hand is closed on the still-resting part).
+def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], K: np.ndarray,
+                    cad_height_m: float) -> Grasp:
+    """Grasp from the frames around t_start: [(rgb, depth_m, T_cam_part (4, 4), uv_part (2,))], the part's pose
+    and pixel from the tracker in that frame; ``cad_height_m`` is used only by the fallback.
 
-    frames: [(rgb, depth_m)] around t_start; T_cam_part (4, 4): the part's rest pose before the lift
-    (from the tracker); uv_part (2,): its pixel position; cad_height_m: used only by the fallback.
+    The tips are expressed in the part's frame of the same image, so frames just after the lift count too
+    (the part moves rigidly with the hand). The hand is still closing before the lift, so only the frames
+    whose tip distance is within ``CLOSED_TOL_M`` of the smallest one are kept (the closed grasp), and their
+    median is taken (robust to a bad frame).
     """
-    T_part_cam = G.invert(T_cam_part)
     thumbs, indexes = [], []
-    for rgb, depth in frames:
-        th, ix = fingertips_in_frame(rgb, depth, K, uv_part)
+    for rgb, depth, T_cam_part, uv in frames:
+        th, ix = fingertips_in_frame(rgb, depth, K, uv)
         if th is not None and ix is not None:
+            T_part_cam = G.invert(T_cam_part)
             thumbs.append(G.transform_points(T_part_cam, th))
             indexes.append(G.transform_points(T_part_cam, ix))
     if len(thumbs) < MIN_FRAMES:
         g = cad_grasp(cad_height_m)
         g.detail["frames_with_both_tips"] = len(thumbs)
         return g
-    thumb, index = np.median(thumbs, axis=0), np.median(indexes, axis=0)  # robust to a bad frame
+    thumbs, indexes = np.array(thumbs), np.array(indexes)
+    aperture = np.linalg.norm(indexes - thumbs, axis=1)
+    closed = aperture <= aperture.min() + CLOSED_TOL_M
+    thumb, index = np.median(thumbs[closed], axis=0), np.median(indexes[closed], axis=0)
     mid = 0.5 * (thumb + index)
     T = _tcp_in_part(mid, index - thumb)
     if T is None:  # tips one above the other: no finger line across the part
         return cad_grasp(cad_height_m)
     detail = {"thumb_tip_part": thumb.tolist(), "index_tip_part": index.tolist(),
-              "aperture_m": float(np.linalg.norm(index - thumb)), "frames_with_both_tips": len(thumbs)}
+              "aperture_m": float(np.linalg.norm(index - thumb)), "frames_with_both_tips": len(thumbs),
+              "frames_closed": int(closed.sum())}
     return Grasp(T, "hand", detail)

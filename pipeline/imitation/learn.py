@@ -28,7 +28,7 @@ import numpy as np
 
 from pipeline import geometry as G
 from pipeline.errors import UserError
-from pipeline.imitation.chain import ChainError, chain_entry
+from pipeline.imitation.chain import ChainError, chain_entry, refine_references
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, detect_procedures, plot_energy
@@ -46,12 +46,14 @@ class LearnConfig:
     """Settings of ``learn``; every default lives here."""
 
     segmentation: KineticEnergyConfig = field(default_factory=KineticEnergyConfig)
-    n_weights: int = 25  # N_bf of the paper
+    # N_bf: the paper's 25 smooths a human demo's quick phases (lift, align) by up to 3.5 mm mid-path; 50 halves it
+    # (noise-free demo of seed 0: max 1.6 mm, ≤ 0.1 mm over the last half second). The DMP class default stays 25.
+    n_weights: int = 50
     # Least squares on the paper's basis instead of Eq. (9)'s per-basis LWR: ~50x smaller reproduction error
     # (bench dmp), and execution inserts with tenths-of-a-millimetre clearances. "lwr" gives the paper's.
     regression: str = "lstsq"
-    grasp_window_s: float = 1.0  # frames before t_start searched for the fingertips (the hand is closed, still)
-    grasp_stride: int = 3
+    grasp_window_s: float = 0.4  # frames within this of t_start are searched for the closed fingertips
+    grasp_stride: int = 2
 
 
 @dataclass
@@ -145,21 +147,26 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
         seg = detect_procedures(rep.pixels, rep.valid, rep.labels, fps, cfg.segmentation)
     except SegmentationError as e:
         raise UserError(str(e)) from None
-    check_chain(seg.procedures)
+    procs = refine_references(seg.procedures, rep.poses, rep.valid, rep.labels, fps)
+    for p, q in zip(seg.procedures, procs):
+        if p.reference != q.reference:
+            log.info("O⊥ of %s: %s by pixel energy+proximity, %s in 3-D (coaxial)", p.target, p.reference, q.reference)
+    check_chain(procs)
     K = rec.camera.K
     procedures: list[SkillProcedure] = []
     rows = []
-    for k, proc in enumerate(seg.procedures):
+    for k, proc in enumerate(procs):
         try:
             e = chain_entry(rep.poses, rep.valid, rep.labels, proc, fps)
         except ChainError as err:
             raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
         jt = rep.labels.index(proc.target)
-        lo = max(0, e.i_start - int(round(cfg.grasp_window_s * fps)))
-        idx = [i for i in range(lo, e.i_start + 1, cfg.grasp_stride) if rep.valid[i, jt]]
-        frames = [f for f in (rec.frame(i) for i in idx) if f[0] is not None]
-        uv = np.nanmedian(rep.pixels[idx, jt], axis=0) if idx else rep.pixels[e.i_start, jt]
-        grasp = grasp_from_demo(frames, K, e.T_cam_target_rest, uv, cad_height_m(proc.target))
+        w = int(round(cfg.grasp_window_s * fps))
+        idx = [i for i in range(max(0, e.i_start - w), min(len(rec), e.i_start + w + 1), cfg.grasp_stride)
+               if rep.valid[i, jt]]
+        frames = [(*f, rep.poses[i, jt], rep.pixels[i, jt]) for i, f in ((i, rec.frame(i)) for i in idx)
+                  if f[0] is not None]
+        grasp = grasp_from_demo(frames, K, cad_height_m(proc.target))
         dmp = CartesianDMP(n_weights=cfg.n_weights, regression=cfg.regression).imitate(e.demo_T, e.demo_Y)
         _, Y_rep = dmp.configure().open_loop(e.demo_T)
         err_mm = 1000 * float(np.linalg.norm(Y_rep[:, :3] - e.demo_Y[:, :3], axis=1).max())
@@ -177,7 +184,8 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
                      f"{g[0]:+.1f} {g[1]:+.1f} {g[2]:+.1f}", grasp.source, f"{err_mm:.2f}"])
     skill = Skill(procedures=procedures, fps=fps, source=str(demo_dir),
                   segmentation={"threshold": seg.threshold, "intervals": seg.intervals,
-                                "procedures": [p.to_dict() for p in seg.procedures]})
+                                "procedures": [p.to_dict() for p in procs],
+                                "pixel_references": [p.reference for p in seg.procedures]})
     with atomic_dir(out, force=force) as tmp:
         skill.save(tmp / "skill.json")
         (tmp / "plots").mkdir()

@@ -106,7 +106,7 @@ def test_fingertips_found_and_grasp_across_the_part():
     rgb, depth = _tips_image(thumb_c, index_c)
     th, ix = fingertips_in_frame(rgb, depth, K, G.project(K, T_cam_part[:3, 3]))
     assert np.linalg.norm(th - thumb_c) < 3e-3 and np.linalg.norm(ix - index_c) < 3e-3
-    g = grasp_from_demo([(rgb, depth)] * 4, K, T_cam_part, G.project(K, T_cam_part[:3, 3]), cad_height_m=0.012)
+    g = grasp_from_demo([(rgb, depth, T_cam_part, G.project(K, T_cam_part[:3, 3]))] * 4, K, cad_height_m=0.012)
     assert g.source == "hand"
     T = g.T_target_tcp
     assert np.linalg.norm(T[:3, 3] - 0.5 * (thumb_p + index_p)) < 3e-3
@@ -118,7 +118,7 @@ def test_fingertips_found_and_grasp_across_the_part():
 
 def test_grasp_falls_back_to_cad_without_marks():
     rgb, depth = np.full((480, 640, 3), 120, np.uint8), np.full((480, 640), 0.9, np.float32)
-    g = grasp_from_demo([(rgb, depth)] * 4, K, G.make_T(np.eye(3), [0, 0, 0.9]), np.array([320.0, 240.0]), 0.012)
+    g = grasp_from_demo([(rgb, depth, G.make_T(np.eye(3), [0, 0, 0.9]), np.array([320.0, 240.0]))] * 4, K, 0.012)
     assert g.source == "cad" and np.allclose(g.T_target_tcp[:3, 3], [0, 0, 0.006])
 
 
@@ -171,3 +171,27 @@ def test_chain_check_refuses_impossible_chains():
         check_chain([P("gear1", "shaft1"), P("shaft1", "baseplate")])
     with pytest.raises(UserError, match="found 7 procedures"):
         check_chain([P(f"p{k}", "baseplate") for k in range(7)])
+
+
+def test_reference_refined_in_3d_for_a_gear_stacked_on_a_gear():
+    """gear3 ends over gear2 on shaft2; by pixels it can land on the baseplate's centre (the bug this pins)."""
+    labels = ["baseplate", "shaft2", "gear2", "gear3"]
+    n = 40
+    poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(4, axis=1)
+    poses[:, 1, :3, 3] = [0.033, 0.012, 0.002]  # shaft2 in its hole, off the plate's centre
+    poses[:, 2, :3, 3] = [0.033, 0.012, 0.012]  # gear2 on shaft2
+    poses[:, 3, :3, 3] = [0.0335, 0.0118, 0.022]  # gear3 on top of gear2
+    valid = np.ones((n, 4), bool)
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class Proc:
+        target: str
+        reference: str
+        i_start: int = 0
+        i_end: int = 5
+
+    from pipeline.imitation.chain import refine_references
+    out = refine_references([Proc("shaft2", "baseplate"), Proc("gear2", "shaft2"), Proc("gear3", "baseplate")],
+                            poses, valid, labels, FPS)
+    assert [p.reference for p in out] == ["baseplate", "shaft2", "shaft2"]

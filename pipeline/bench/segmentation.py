@@ -1,0 +1,132 @@
+"""Segmentation benchmark (DESIGN.md ``segmentation``): kinetic energy (ours) vs seven peer segmenters.
+
+    $ python cli.py bench segmentation --json runs/bench/segmentation.json
+    >>> from pipeline.bench import segmentation
+    >>> result = segmentation.run(seed=0)     # records + replays the demos once into runs/bench_cache/
+
+Protocol:
+* Demos are recorded with ``record`` (seeds 300+ : never used while developing; orders drawn among the valid
+  assembly orders, layouts alternating general / clutter), and replayed by ``replay`` (detector + tracker):
+  every method reads the same representation pixel trajectories, never ground truth.
+* ``DEV_DEMOS`` demos tune each peer's one main parameter (:func:`pipeline.imitation.baselines.tune`, by mIoU);
+  the ``TEST_DEMOS`` others are scored. Ours runs with its defaults (it was developed on other seeds).
+* Ground truth (scoring only): gt/procedures.json intervals [lift, release) with O+ / O⊥.
+Recordings and representations are cached, so a rerun costs only the segmentation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
+from pipeline.imitation.segmentation import SegmentationError, detect_procedures
+from pipeline.io.representation import Representation
+from pipeline.product import ROOT, load_assembly
+from pipeline.scoring_segmentation import LabelledInterval, miou, score_segmentation
+
+CACHE = ROOT / "runs" / "bench_cache" / "segmentation"
+DEV_DEMOS = int(os.environ.get("SEG_BENCH_DEV", 3))
+TEST_DEMOS = int(os.environ.get("SEG_BENCH_TEST", 10))
+FIRST_SEED = 300
+OURS = "kinetic_energy"
+
+
+def random_order(rng: np.random.Generator) -> list[str]:
+    """A uniformly drawn valid assembly order (rejection sampling over permutations)."""
+    spec = load_assembly()
+    movable = [p for p in spec.parts if p != "baseplate"]
+    while True:
+        order = list(rng.permutation(movable))
+        try:
+            spec.check_order(order)
+            return order
+        except ValueError:
+            continue
+
+
+def demo_plan(seed: int, k: int) -> dict:
+    rng = np.random.default_rng([seed, k])
+    order = load_assembly().default_order if k == 0 else random_order(rng)
+    return {"seed": FIRST_SEED + seed * 100 + k, "order": list(order), "layout": "clutter" if k % 2 else "general"}
+
+
+def prepared_demo(plan: dict) -> tuple[Path, Representation]:
+    """Record (cached) and replay (cached) one demo; returns (demo folder, representation)."""
+    from pipeline.representation.replay import replay
+    from pipeline.sim.record import RecordConfig, record
+
+    name = f"s{plan['seed']}_{plan['layout']}_{'-'.join(plan['order'])}"
+    demo, rep_dir = CACHE / name / "demo", CACHE / name / "repr"
+    if not (demo / "gt" / "procedures.json").is_file():
+        record(demo, RecordConfig(seed=plan["seed"], order=tuple(plan["order"]), layout=plan["layout"]),
+               force=True, progress=False)
+    if not (rep_dir / "representation.npz").is_file():
+        replay(demo, rep_dir, force=True, progress=False)
+    return demo, Representation.load(rep_dir / "representation.npz")
+
+
+def _gt(demo: Path) -> list[LabelledInterval]:
+    d = json.loads((demo / "gt" / "procedures.json").read_text())
+    return [LabelledInterval(p["i_start"], p["i_end"], p["target"], p["reference"]) for p in d["procedures"]]
+
+
+def _ours(rep: Representation, fps: float) -> list[LabelledInterval]:
+    try:
+        seg = detect_procedures(rep.pixels, rep.valid, list(rep.labels), fps)
+    except SegmentationError:
+        return []
+    return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in seg.procedures]
+
+
+def run(seed: int = 0) -> dict:
+    from tqdm import tqdm
+
+    plans = [demo_plan(seed, k) for k in range(DEV_DEMOS + TEST_DEMOS)]
+    data = []
+    for plan in tqdm(plans, desc="demos (record + replay, cached)", unit="demo"):
+        demo, rep = prepared_demo(plan)
+        fps = float(json.loads((demo / "camera.json").read_text())["fps"])
+        data.append((plan, demo, rep, fps, _gt(demo)))
+    dev, test = data[:DEV_DEMOS], data[DEV_DEMOS:]
+    xs = [baseline_input(rep.pixels, rep.valid, fps) for _, _, rep, fps, _ in data]
+    tuned = {m: tune(m, None, [DevDemo(xs[k], [(g.i_start, g.i_end) for g in d[4]]) for k, d in enumerate(dev)],
+                     miou) for m in METHODS}
+    methods: dict[str, dict] = {}
+    per_demo = []
+    for name in [OURS, *METHODS]:
+        scores = []
+        for k, (plan, _demo, rep, fps, gt) in enumerate(test):
+            n = len(rep.t)
+            if name == OURS:
+                s = score_segmentation(gt, _ours(rep, fps), n, chain=True)
+            else:
+                pred = segment(name, xs[DEV_DEMOS + k], tuned[name].param)
+                s = score_segmentation([(g.i_start, g.i_end) for g in gt], pred, n)
+            scores.append(s)
+            per_demo.append({"method": name, "seed": plan["seed"], "miou": s.miou, "recall": s.recall,
+                             "chain_correct": s.chain_correct})
+        entry = {k: float(np.mean([getattr(s, k) for s in scores])) for k in ("miou", "accuracy", "precision",
+                                                                              "recall")}
+        entry["min_miou"] = float(min(s.miou for s in scores))
+        if name == OURS:
+            entry["chain_correct"] = float(np.mean([s.chain_correct for s in scores]))
+        else:
+            entry["param"] = {METHODS[name].param: tuned[name].param}
+        methods[name] = entry
+    return {"demos": len(test), "dev_demos": len(dev), "methods": methods, "per_demo": per_demo,
+            "test_plans": [d[0] for d in test], "dev_plans": [d[0] for d in dev]}
+
+
+def rows(result: dict) -> tuple[list[str], list[list]]:
+    headers = ["method", "mIoU", "min IoU", "accuracy", "precision", "recall", "chain", "tuned"]
+    out = []
+    for name, m in sorted(result["methods"].items(), key=lambda kv: -kv[1]["miou"]):
+        out.append([name, f"{m['miou']:.3f}", f"{m['min_miou']:.3f}", f"{m['accuracy']:.3f}",
+                    f"{m['precision']:.3f}", f"{m['recall']:.3f}",
+                    f"{m['chain_correct']:.3f}" if "chain_correct" in m else "",
+                    ", ".join(f"{k}={v:g}" for k, v in m.get("param", {}).items())])
+    return headers, out
