@@ -176,6 +176,12 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     if seg_ok.sum() < 0.3 * (b + 1 - a0):
         raise ChainError(f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure")
     Ts = fill_track(poses[a0 : b + 1, jt], seg_ok)
+    before = slice(a0, a + 1)
+    ok_before = valid[before, jt]
+    T_rest = mean_pose(poses[before, jt][ok_before]) if ok_before.any() else Ts[0]
+    # Before the rising edge O+ is at rest: its samples there are pure tracker noise, whose second derivative
+    # would become a large spurious forcing at the DMP's start (measured: 9 mm reproduction error vs 1.2 mm).
+    Ts[: a - a0] = T_rest
     Y = G.T_to_pq(T_ref_cam[None] @ Ts)
     Y = smooth_pq(Y, fps)
 
@@ -184,9 +190,6 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     T_goal_obs = (T_ref_cam @ mean_pose(poses[after, jt][ok_after])) if ok_after.sum() >= 2 else G.pq_to_T(Y[-1])
     T_goal, tilt = snap_coaxial(T_goal_obs)
 
-    before = slice(max(0, a - s), a + 1)
-    ok_before = valid[before, jt]
-    T_rest = mean_pose(poses[before, jt][ok_before]) if ok_before.any() else Ts[0]
     return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
                       demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal,
                       T_cam_target_rest=T_rest, T_cam_ref=T_cam_ref, goal_tilt_deg=tilt,
