@@ -13,7 +13,7 @@ Data flow::
                                                ▼ dmp.py: Cartesian DMP per procedure
                                           skill/skill.json + plots/
 
-Only camera data (through the representation) is used; the recording's gt/ is never read here.
+Only camera data (through the representation) is used; the recording's ground-truth folder is never read here.
 """
 
 from __future__ import annotations
