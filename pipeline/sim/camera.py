@@ -244,8 +244,19 @@ def disconnect(client: int) -> None:
         p.disconnect(physicsClientId=client)
 
 
-def render(client: int, cfg: CameraConfig, rng: np.random.Generator | None = None) -> RGBDFrame:
+DEFAULT_LIGHT_DIRECTION = (-0.4, 0.3, 1.0)  # towards the light, world frame
+
+
+def render(client: int, cfg: CameraConfig, rng: np.random.Generator | None = None,
+           light_direction: ArrayLike | None = None, shadow: bool = True) -> RGBDFrame:
     """Render the world of ``client`` from ``cfg.T_world_cam``.
+
+    ``light_direction`` (3,): direction towards the light in the world (default
+    :data:`DEFAULT_LIGHT_DIRECTION`). It is the only light setting the EGL renderer honours
+    (measured: lightColor, lightAmbientCoeff, lightDiffuseCoeff, lightSpecularCoeff change
+    nothing there), so colour and intensity are left to the caller's image processing.
+    ``shadow=False`` skips the shadow pass, which costs ~20 ms on Mesa's EGL whatever the image
+    size (masks-only renders do not need it).
 
     With ``cfg.depth_noise`` an ``rng`` is required, so that noise is reproducible from a seed.
     The renderer is the one chosen for the client by :func:`setup_renderer` (on the first call if
@@ -256,12 +267,13 @@ def render(client: int, cfg: CameraConfig, rng: np.random.Generator | None = Non
     flag = _renderer_by_client.get(client)
     if flag is None:
         flag = setup_renderer(client, cfg)
+    light = [float(v) for v in (DEFAULT_LIGHT_DIRECTION if light_direction is None else light_direction)]
     quiet = flag == p.ER_BULLET_HARDWARE_OPENGL  # the EGL plugin prints its vendor string now and then
     with _quiet_c_output() if quiet else contextlib.nullcontext():
         _, _, rgba, depth_buf, seg = p.getCameraImage(
             cfg.width, cfg.height, view_matrix(cfg.T_world_cam),
             projection_matrix(cfg, (0.5, 0.5) if quiet else _TINY_OFFSET_PX),
-            lightDirection=[-0.4, 0.3, 1.0], shadow=1, renderer=flag, physicsClientId=client)
+            lightDirection=light, shadow=int(shadow), renderer=flag, physicsClientId=client)
     shape = (cfg.height, cfg.width)
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(shape + (4,))[..., :3].copy()
     depth = linearize_depth(np.asarray(depth_buf, dtype=np.float32).reshape(shape), cfg.near, cfg.far)
