@@ -1,0 +1,259 @@
+"""The two ICG modalities, vectorised over points: region (colour along correspondence lines) and depth.
+
+Both return Gauss-Newton terms for the 6-vector θ = (ω, v), a variation of the pose *in the body
+frame*: ``T_cam_part ← T_cam_part · exp(θ)``. For a body point X with outward normal n the
+Jacobians are body-frame constants, which is why this parametrisation is used (as in ICG):
+
+* depth, point-to-plane: e = n·(X − P_b), P_b the measured point in the body frame, J = [X×n, n];
+* region, contour position along a line: d = n₂·(π(R X + t) − c), J = [X×b, b] with
+  b = Rᵀ J_πᵀ n₂ (J_π the 2×3 Jacobian of the projection).
+
+Region modality (ICG's, simplified where noted): correspondence lines through the projected
+contour points along the projected 2-D normal; colours are sampled at segment centres (ICG averages
+the pixels of each segment) at scale s pixels per segment; the pixel-wise foreground posterior
+comes from per-part RGB histograms (16 bins per channel) learned online; the distribution of the
+contour location along each line is the product of the smoothed step functions hf/hb over the
+segments, and is summarised by its mean and variance (ICG's Gaussian
+approximation). Lines that are occluded (depth check), leave the image, or would cross another
+part of the same body (continuous length from the viewpoint model) are dropped.
+
+Depth modality (ICG's, simplified): projective association of each surface point with the depth pixel it
+falls on; a correspondence counts only within the current distance threshold (shrinking over the
+iterations); a measured point clearly nearer than the model point is an occluder (hand, gripper,
+another part) and is ignored; weights 1/σ² from a ToF-like noise model σ(z) plus a model term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+N_BINS = 16  # histogram bins per colour channel
+ALPHA = 0.45  # amplitude of the smoothed step function
+SLOPE = 0.5  # slope of the smoothed step, in segments
+LATERAL_SLOPE = 3.0  # occlusion test along a line: allowed depth decrease per metre away from the contour
+
+
+@dataclass
+class Frame:
+    """One RGB-D frame prepared once for all parts."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float, metres, 0 = invalid
+    K: np.ndarray  # (3, 3)
+    cidx: np.ndarray  # (H, W) int, quantised colour index into a histogram
+
+    @classmethod
+    def make(cls, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> Frame:
+        q = (rgb >> 4).astype(np.int32)  # 256 / N_BINS = 16
+        cidx = (q[..., 0] * N_BINS + q[..., 1]) * N_BINS + q[..., 2]
+        return cls(rgb, np.asarray(depth, np.float64), np.asarray(K, float), cidx)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.depth.shape
+
+
+def depth_sigma(z: np.ndarray) -> np.ndarray:
+    """Axial depth noise (m) of a ToF-like sensor at range z (m): σ0 + k (z − 0.4)² plus 1 mm quantisation
+    (datasheet-style model; a different sensor sets other numbers here)."""
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2 + 0.0003
+
+
+class ColourHistograms:
+    """Foreground / background RGB histograms of one part, learned online."""
+
+    def __init__(self, rate_fg: float = 0.2, rate_bg: float = 0.2):
+        self.fg = None
+        self.bg = None
+        self.rates = (rate_fg, rate_bg)
+
+    @property
+    def ready(self) -> bool:
+        return self.fg is not None
+
+    def update(self, fg_idx: np.ndarray, bg_idx: np.ndarray, reset: bool = False) -> None:
+        if len(fg_idx) < 5 or len(bg_idx) < 5:
+            return
+        n = N_BINS ** 3
+        hf = np.bincount(fg_idx, minlength=n) / len(fg_idx)
+        hb = np.bincount(bg_idx, minlength=n) / len(bg_idx)
+        if reset or self.fg is None:
+            self.fg, self.bg = hf, hb
+        else:
+            self.fg = (1 - self.rates[0]) * self.fg + self.rates[0] * hf
+            self.bg = (1 - self.rates[1]) * self.bg + self.rates[1] * hb
+
+    def posterior(self, cidx: np.ndarray) -> np.ndarray:
+        """Pixel-wise foreground probability p_f = h_f / (h_f + h_b) (equal priors), same shape as ``cidx``."""
+        f = self.fg[cidx]
+        b = self.bg[cidx]
+        return (f + 1e-6) / (f + b + 2e-6)
+
+
+def rodrigues(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * (Kx @ Kx)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (np.cross has a large per-call overhead at these sizes)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], 1)
+
+
+def _lookup(img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest-pixel values of ``img`` at ``uv`` (..., 2) and whether each lies inside the image."""
+    h, w = img.shape[:2]
+    u = np.rint(uv[..., 0])
+    v = np.rint(uv[..., 1])
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.isfinite(u) & np.isfinite(v)
+    ui = np.where(ok, u, 0).astype(np.intp)
+    vi = np.where(ok, v, 0).astype(np.intp)
+    return img[vi, ui], ok
+
+
+# --------------------------------------------------------------------------- depth
+@dataclass
+class DepthCorr:
+    X: np.ndarray  # (n, 3) model points, body
+    n: np.ndarray  # (n, 3) model normals, body
+    J: np.ndarray  # (n, 6) Jacobian [X×n, n] (constant in the body frame)
+    P: np.ndarray  # (n, 3) measured points, camera frame
+    w: np.ndarray  # (n,) weights 1/σ²
+    n_visible: int  # model points in the image and not occluded
+    n_projected: int  # model points in the image with a valid depth
+
+
+def depth_correspondences(frame: Frame, T: np.ndarray, X: np.ndarray, N: np.ndarray, threshold: float,
+                          occlusion_margin: float = 0.004, model_sigma: float = 0.002) -> DepthCorr:
+    R, t = T[:3, :3], T[:3, 3]
+    Xc = X @ R.T + t
+    K = frame.K
+    z = np.maximum(Xc[:, 2], 1e-6)
+    uv = np.stack([Xc[:, 0] / z * K[0, 0] + K[0, 2], Xc[:, 1] / z * K[1, 1] + K[1, 2]], 1)
+    zm, ok = _lookup(frame.depth, uv)
+    ok &= zm > 0
+    ui = np.rint(uv[:, 0])
+    vi = np.rint(uv[:, 1])
+    P = np.stack([(ui - K[0, 2]) * zm / K[0, 0], (vi - K[1, 2]) * zm / K[1, 1], zm], 1)
+    # nearer than the model by more than 2.5 σ: an occluder, or the model point is hidden (a shaft's end in its
+    # hole); such points must not pull the body towards the camera, whatever the current threshold
+    occluded = ok & (zm < Xc[:, 2] - np.maximum(occlusion_margin, 2.5 * depth_sigma(zm)))
+    dist = np.linalg.norm(P - Xc, axis=1)
+    use = ok & ~occluded & (dist < threshold)
+    sig = np.sqrt(depth_sigma(zm[use]) ** 2 + model_sigma ** 2)
+    Xu, Nu = X[use], N[use]
+    J = np.concatenate([cross(Xu, Nu), Nu], axis=1)
+    return DepthCorr(Xu, Nu, J, P[use], 1.0 / sig ** 2, int(np.sum(ok & ~occluded)), int(np.sum(ok)))
+
+
+def depth_terms(c: DepthCorr, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(H 6×6, g 6, weighted squared error) of the point-to-plane terms at pose T."""
+    R, t = T[:3, :3], T[:3, 3]
+    Pb = (c.P - t) @ R
+    e = np.sum(c.n * (c.X - Pb), axis=1)
+    J = c.J
+    Jw = J * c.w[:, None]
+    return Jw.T @ J, Jw.T @ e, float(np.sum(c.w * e * e))
+
+
+# --------------------------------------------------------------------------- region
+@dataclass
+class RegionCorr:
+    X: np.ndarray  # (n, 3) contour points, body
+    c: np.ndarray  # (n, 2) line centres, px
+    n2: np.ndarray  # (n, 2) line normals, px (outward)
+    mu: np.ndarray  # (n,) mean contour offset along the line, px
+    w: np.ndarray  # (n,) 1 / variance, px⁻²
+    contrast: float  # mean p_f inside − outside (a quality measure)
+    fg_idx: np.ndarray  # colour indices sampled inside / outside (for the histogram update)
+    bg_idx: np.ndarray
+    n_lines: int  # lines not occluded and inside the image
+
+
+def project_contour(T: np.ndarray, K: np.ndarray, X: np.ndarray, N: np.ndarray):
+    R, t = T[:3, :3], T[:3, 3]
+    Xc = X @ R.T + t
+    Nc = N @ R.T
+    z = np.maximum(Xc[:, 2], 1e-6)
+    x, y = Xc[:, 0] / z, Xc[:, 1] / z
+    uv = np.stack([x * K[0, 0] + K[0, 2], y * K[1, 1] + K[1, 2]], 1)
+    # derivative of the projection along the 3-D normal → the 2-D line direction
+    d = np.stack([(Nc[:, 0] - x * Nc[:, 2]) * K[0, 0], (Nc[:, 1] - y * Nc[:, 2]) * K[1, 1]], 1)
+    n2 = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    return Xc, uv, n2
+
+
+def region_correspondences(frame: Frame, hist: ColourHistograms, T: np.ndarray, X: np.ndarray, N: np.ndarray,
+                           fg_len: np.ndarray, scale: float, n_seg: int = 10,
+                           occlusion_margin: float = 0.005, min_std_px: float = 1.0) -> RegionCorr | None:
+    K = frame.K
+    Xc, uv, n2 = project_contour(T, K, X, N)
+    px_per_m = K[0, 0] / np.maximum(Xc[:, 2], 1e-6)
+    # occlusion: something measured clearly nearer than the body just inside the contour (hand, gripper, parts)
+    zin, ok_in = _lookup(frame.depth, uv - 1.5 * n2)
+    occluded = ok_in & (zin > 0) & (zin < Xc[:, 2] - occlusion_margin)
+    half = n_seg // 2
+    r = np.arange(n_seg) - half + 0.5  # segment centres, in segments, negative = inside
+    pos = uv[:, None, :] + n2[:, None, :] * (scale * r)[None, :, None]
+    ci, ok = _lookup(frame.cidx, pos)
+    # ... or anywhere on the line: an occluder's edge beside the contour would act as a false contour. The body's
+    # own surface (a top face in front of a far rim) or the table in front of a near rim may legitimately be
+    # nearer, so a sample counts as an occluder only if nearer by the margin plus 3x its distance to the contour.
+    zl, okl = _lookup(frame.depth, pos)
+    lateral = np.abs(r)[None, :] * scale / px_per_m[:, None]
+    occluded |= np.any(okl & (zl > 0) & (zl < Xc[:, 2:3] - occlusion_margin - LATERAL_SLOPE * lateral), axis=1)
+    inside_len = fg_len * px_per_m / scale  # segments of the body along the line
+    keep = ok.all(1) & ~occluded & (inside_len >= 2.0)
+    n_lines = int(np.sum(ok.all(1) & ~occluded))
+    if keep.sum() < 6 or not hist.ready:
+        return None
+    ci = ci[keep]
+    pf = hist.posterior(ci)
+    # segments deeper inside than the body's continuous length are not evidence: make them neutral
+    deep = (-r[None, :]) > inside_len[keep, None]
+    pf = np.where(deep, 0.5, pf)
+    d, hf = _step_table(n_seg)
+    lik = (1 - pf[:, None, :]) + hf * (2 * pf[:, None, :] - 1)  # hf·pf + (1 − hf)(1 − pf)
+    logl = np.sum(np.log(lik), axis=2)
+    logl -= logl.max(1, keepdims=True)
+    p = np.exp(logl)
+    p /= p.sum(1, keepdims=True)
+    mu = p @ d
+    var = np.maximum((p @ (d * d) - mu * mu) * scale * scale, max(min_std_px, 0.5 * scale) ** 2)  # px²
+    inner = (r < 0)[None, :] & ~deep
+    outer = (r > 0)[None, :]
+    contrast = float(np.sum(pf * inner) / max(inner.sum(), 1) - pf[:, r > 0].mean())
+    return RegionCorr(X[keep], uv[keep], n2[keep], mu * scale, 1.0 / var, contrast,
+                      ci[inner], ci[np.broadcast_to(outer, ci.shape)], n_lines)
+
+
+@lru_cache(maxsize=4)
+def _step_table(n_seg: int) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate contour positions d (D,) at segment boundaries and the smoothed step hf(r − d) (1, D, S)."""
+    half = n_seg // 2
+    r = np.arange(n_seg) - half + 0.5
+    d = np.arange(-half + 1, half, dtype=float)
+    return d, (0.5 - ALPHA * np.tanh((r[None, None, :] - d[None, :, None]) / (2 * SLOPE)))
+
+
+def region_terms(c: RegionCorr, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    R, t = T[:3, :3], T[:3, 3]
+    Xc = c.X @ R.T + t
+    z = np.maximum(Xc[:, 2], 1e-6)
+    u = Xc[:, 0] / z * K[0, 0] + K[0, 2]
+    v = Xc[:, 1] / z * K[1, 1] + K[1, 2]
+    e = c.n2[:, 0] * (u - c.c[:, 0]) + c.n2[:, 1] * (v - c.c[:, 1]) - c.mu
+    a = np.stack([c.n2[:, 0] * K[0, 0] / z, c.n2[:, 1] * K[1, 1] / z,
+                  -(c.n2[:, 0] * K[0, 0] * Xc[:, 0] + c.n2[:, 1] * K[1, 1] * Xc[:, 1]) / (z * z)], 1)
+    b = a @ R
+    J = np.concatenate([cross(c.X, b), b], axis=1)
+    Jw = J * c.w[:, None]
+    return Jw.T @ J, Jw.T @ e, float(np.sum(c.w * e * e))

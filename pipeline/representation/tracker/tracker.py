@@ -1,0 +1,335 @@
+"""Per-part 6-DoF tracker: joint Gauss-Newton over the region and depth modalities with Tikhonov regularisation.
+
+    >>> pt = PartTracker("gear0")
+    >>> frame = Frame.make(rgb, depth_m, camera.K)
+    >>> pt.init_from_box(frame, box_xyxy, up_cam)    # Eq. 3 position, table-aligned, yaw hypotheses
+    >>> pt.track(frame)                              # next frame: a few iterations from the last pose
+    >>> pt.T, pt.quality, pt.valid
+
+One frame = a few *correspondence iterations* (ICG): at each, the viewpoint closest to the current
+pose is picked, region lines are established at the current scale (coarse to fine) and depth
+correspondences within the current distance threshold (shrinking); then ``updates`` Newton steps
+(Gauss-Newton here: both modalities are least squares in the Gaussian approximation) solve
+
+    (Σ_region wJᵀJ + Σ_depth wJᵀJ + diag(λ_r I₃, λ_t I₃)) θ = −Σ wJᵀe,   T ← T·exp(θ),
+
+where the Tikhonov terms λ_r, λ_t damp the rotation and translation steps (as in ICG's optimisation,
+values our own). While tracking, the rotation about a gear's axis gets 10x λ_r: its tooth phase
+is seen through a few pixels of teeth only, and undamped it jumps between neighbouring minima.
+
+Quality = √(depth inlier fraction · region contrast): the fraction of unoccluded surface points
+within 5 mm of the measured depth, times the mean foreground posterior inside the contour minus
+outside (scale 1, clipped to [0, 1]); both must be good. A part whose surface points are mostly
+(> 70 %) hidden behind nearer measurements is *occluded*: its pose is held and reported invalid.
+
+Simplifications / additions against ICG (Stoiber et al. 2022), documented where they live:
+* a constant-velocity prediction of the start pose (the demonstrator's hand moves parts fast);
+* a single depth pixel per surface point (projective association, no stride search), and points
+  measured nearer than the model by > 2.5 σ are occluders, whatever the threshold;
+* yaw hypotheses for the initialisation (the paper's procedure, not part of ICG), and for a gear
+  given a prior pose a search over its tooth phase;
+* prisms (gears, shafts) are symmetric under a half turn about a horizontal axis: the +Z-up pose of
+  the two is reported (:meth:`PartTracker.canonical`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.product import load_assembly
+from pipeline.representation.tracker.modalities import (
+    ColourHistograms,
+    Frame,
+    depth_correspondences,
+    depth_terms,
+    region_correspondences,
+    region_terms,
+    rodrigues,
+)
+from pipeline.representation.tracker.model import ViewpointModel, load_model
+
+PROFILE: defaultdict[str, float] = defaultdict(float)  # seconds spent per stage, all trackers of the process
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    scales_track: tuple[float, ...] = (3, 2, 1, 1)
+    thresholds_track: tuple[float, ...] = (0.02, 0.01, 0.006, 0.004)  # m
+    scales_init: tuple[float, ...] = (4, 4, 3, 3, 2, 2, 1, 1, 1, 1)
+    thresholds_init: tuple[float, ...] = (0.05, 0.04, 0.03, 0.02, 0.015, 0.01, 0.007, 0.005, 0.004, 0.004)
+    scales_hint: tuple[float, ...] = (3, 3, 2, 2, 1, 1, 1, 1)  # from a prior pose (a part in the gripper)
+    thresholds_hint: tuple[float, ...] = (0.03, 0.02, 0.015, 0.01, 0.007, 0.005, 0.004, 0.004)
+    updates: int = 2  # Newton steps per correspondence iteration
+    tikhonov_rot: float = 1e4  # λ_r, per rad² (data Hessians are in 1/σ² units)
+    tikhonov_trans: float = 1e6  # λ_t, per m²
+    tikhonov_yaw_factor: float = 10.0  # λ about a gear's axis = factor × λ_r, when tracking
+    region_weight: float = 1.0
+    region_min_std_px: float = 1.5  # floor of a line's standard deviation (ICG's per-scale standard deviations)
+    depth_weight: float = 1.0
+    valid_quality: float = 0.6  # reported valid at or above
+    lost_quality: float = 0.5  # below this (when visible) the part is re-detected
+    min_visible: float = 0.3  # fraction of surface points not occluded, else "occluded"
+    yaw_hypotheses_full: int = 12  # parts without rotational symmetry (the baseplate)
+    yaw_hypotheses_periodic: int = 4  # gears: within one tooth pitch
+
+
+def yaw_period(name: str) -> float:
+    """Rotational symmetry of a part about its +Z axis: 2π/teeth for gears, 0 for shafts (continuous),
+    2π for the baseplate (none)."""
+    spec = load_assembly().parts[name]
+    if spec.teeth:
+        return 2 * np.pi / spec.teeth
+    return 0.0 if name.startswith("shaft") else 2 * np.pi
+
+
+class PartTracker:
+    def __init__(self, name: str, config: TrackerConfig | None = None, model: ViewpointModel | None = None,
+                 up_cam: np.ndarray | None = None):
+        self.name = name
+        self.cfg = config or TrackerConfig()
+        self.model = model or load_model(name)
+        self.hist = ColourHistograms()
+        self.up_cam = None if up_cam is None else np.asarray(up_cam, float)
+        self.T: np.ndarray | None = None
+        self.T_prev: np.ndarray | None = None  # pose one frame earlier, when both were valid (motion model)
+        self.R_last_valid: np.ndarray | None = None
+        self.hidden_frames = 0
+        # rotation about a gear's axis is seen only through a few pixels of teeth: damp it more (not in ICG)
+        periodic = 0 < yaw_period(name) < 2 * np.pi - 1e-9
+        self._lam_yaw = self.cfg.tikhonov_rot * (self.cfg.tikhonov_yaw_factor if periodic else 1.0)
+        self.quality = 0.0
+        self.visible = 0.0
+        self.valid = False
+        self.lost_frames = 0
+
+    # ------------------------------------------------------------------ optimisation
+    def refine(self, frame: Frame, T: np.ndarray, scales, thresholds, tracking: bool = False) -> np.ndarray:
+        m, cfg = self.model, self.cfg
+        T = T.copy()
+        lam = np.diag([cfg.tikhonov_rot] * 2 + [self._lam_yaw if tracking else cfg.tikhonov_rot]
+                      + [cfg.tikhonov_trans] * 3)
+        for scale, thr in zip(scales, thresholds):
+            t0 = time.perf_counter()
+            v = m.nearest_view(T)
+            rc = region_correspondences(frame, self.hist, T, m.contour_pts[v], m.contour_normals[v],
+                                        m.contour_fg_len[v], scale, min_std_px=cfg.region_min_std_px)
+            t1 = time.perf_counter()
+            dc = depth_correspondences(frame, T, m.surface_pts[v], m.surface_normals[v], thr)
+            t2 = time.perf_counter()
+            PROFILE["region correspondences"] += t1 - t0
+            PROFILE["depth correspondences"] += t2 - t1
+            if (rc is None or len(rc.w) < 6) and len(dc.w) < 6:
+                break
+            for _ in range(self.cfg.updates):
+                H = lam.copy()
+                g = np.zeros(6)
+                if rc is not None:
+                    Hr, gr, _ = region_terms(rc, T, frame.K)
+                    H += cfg.region_weight * Hr
+                    g += cfg.region_weight * gr
+                if len(dc.w) >= 6:
+                    Hd, gd, _ = depth_terms(dc, T)
+                    H += cfg.depth_weight * Hd
+                    g += cfg.depth_weight * gd
+                theta = -np.linalg.solve(H, g)
+                step = np.eye(4)
+                step[:3, :3] = rodrigues(theta[:3])
+                step[:3, 3] = theta[3:]
+                T = T @ step
+            PROFILE["gauss-newton updates"] += time.perf_counter() - t2
+        return T
+
+    def evaluate(self, frame: Frame, T: np.ndarray) -> tuple[float, float, object]:
+        """(quality, visible fraction, region correspondences at scale 1) of pose T in ``frame``."""
+        t0 = time.perf_counter()
+        m = self.model
+        v = m.nearest_view(T)
+        dc = depth_correspondences(frame, T, m.surface_pts[v], m.surface_normals[v], 0.005)
+        rc = region_correspondences(frame, self.hist, T, m.contour_pts[v], m.contour_normals[v],
+                                    m.contour_fg_len[v], 1.0)
+        n_pts = len(m.surface_pts[v])
+        # visible = not hidden behind nearer measurements; points off the image or on invalid depth are
+        # not evidence of occlusion (a part that left its pose must read as lost, not as hidden)
+        visible = dc.n_visible / max(dc.n_projected, 1) if dc.n_projected >= 0.3 * n_pts else 1.0
+        q_depth = len(dc.w) / max(dc.n_visible, 1)
+        q_region = float(np.clip(rc.contrast, 0.0, 1.0)) if rc is not None else 0.0
+        PROFILE["quality"] += time.perf_counter() - t0
+        return float(np.sqrt(q_depth * q_region)), visible, rc
+
+    def canonical(self, T: np.ndarray) -> np.ndarray:
+        """Gears and shafts are prisms, symmetric under a half turn about a horizontal axis through their
+        centre; of the two equivalent poses report the one with +Z up (parts are never upside down here)."""
+        if self.up_cam is None or yaw_period(self.name) == 2 * np.pi or T[:3, 2] @ self.up_cam >= 0:
+            return T
+        flip = np.diag([1.0, -1.0, -1.0, 1.0])
+        flip[2, 3] = 2 * self.model.centre[2]
+        return T @ flip
+
+    def _finish(self, frame: Frame, T: np.ndarray, learn: bool, reset: bool = False, ev=None) -> None:
+        """Store pose T with its quality (``ev``: evaluate(frame, T) when the caller has it already)."""
+        q, vis, rc = ev if ev is not None else self.evaluate(frame, T)
+        T = self.canonical(T)  # the same fit (a symmetry of the body)
+        self.T, self.quality, self.visible = T, q, vis
+        self.valid = vis >= self.cfg.min_visible and q >= self.cfg.valid_quality
+        if self.valid:
+            self.R_last_valid = T[:3, :3].copy()
+        # learn the colours whenever the fit is fair, not only when valid: a histogram that stopped learning
+        # while the scene changed (a gear moved next to another) would keep the quality low for good
+        if learn and rc is not None and vis >= self.cfg.min_visible and q >= self.cfg.lost_quality:
+            self.hist.update(rc.fg_idx, rc.bg_idx, reset=reset)
+
+    def _polish(self, frame: Frame, T: np.ndarray) -> None:
+        """After an initialisation: learn the histograms from the fitted contour, then refine once more."""
+        self._finish(frame, T, learn=True, reset=True)
+        T = self.refine(frame, T, (2,) + self.cfg.scales_track, (0.01,) + self.cfg.thresholds_track)
+        self._finish(frame, T, learn=True)
+        self.lost_frames = self.hidden_frames = 0
+        self.T_prev = None
+
+    # ------------------------------------------------------------------ tracking
+    def track(self, frame: Frame) -> None:
+        if self.T is None:
+            return
+        T_start = self.T
+        if self.T_prev is not None:  # constant velocity (body frame increment of the last two frames)
+            T_start = self.T @ (np.linalg.inv(self.T_prev) @ self.T)
+        T = self.refine(frame, T_start, self.cfg.scales_track, self.cfg.thresholds_track, tracking=True)
+        ev = self.evaluate(frame, T)
+        q, vis = ev[0], ev[1]
+        jump = np.linalg.norm(T[:3, 3] - self.T[:3, 3]) > max(0.05, 2 * self.model.radius)
+        if vis < self.cfg.min_visible:  # hidden at the refined pose: also at the pose we started from?
+            vis = self.evaluate(frame, self.T)[1]
+        if vis < self.cfg.min_visible or jump:  # hidden (or diverged): hold the last pose, report it invalid
+            self.visible, self.valid, self.quality, self.T_prev = vis, False, 0.0 if jump else q, None
+            if jump or vis >= self.cfg.min_visible:
+                self.lost_frames += 1
+            else:
+                self.hidden_frames += 1
+            return
+        self.hidden_frames = 0
+        was_valid, T_before = self.valid, self.T
+        self._finish(frame, T, learn=True, ev=ev)
+        self.T_prev = T_before if (was_valid and self.valid) else None
+        self.lost_frames = self.lost_frames + 1 if self.quality < self.cfg.lost_quality else 0
+
+    @property
+    def lost(self) -> bool:
+        return self.T is None or self.lost_frames >= 2
+
+    # ------------------------------------------------------------------ initialisation
+    def init_from_pose(self, frame: Frame, T0: np.ndarray, iterations_scale: int = 1) -> None:
+        """Refine from a prior pose (e.g. a part in the gripper predicted from the robot's kinematics). A gear's
+        tooth phase is barely constrained from a few pixels of teeth: its yaw about +Z is searched over a
+        quarter-pitch grid within one tooth pitch, keeping the best-scoring fit."""
+        if not self.hist.ready:
+            self._hist_from_pose(frame, T0)
+        cfg = self.cfg
+        period = yaw_period(self.name)
+        n = cfg.yaw_hypotheses_periodic if 0 < period < 2 * np.pi - 1e-9 else 1
+        best = None
+        for k in range(n):
+            yaw = period * (k / n if k <= n // 2 else k / n - 1)
+            Tk = T0.copy()
+            Tk[:3, :3] = T0[:3, :3] @ rodrigues(np.array([0.0, 0.0, yaw]))
+            Tk[:3, 3] = T0[:3, 3] + T0[:3, :3] @ self.model.centre - Tk[:3, :3] @ self.model.centre
+            T = self.refine(frame, Tk, cfg.scales_hint * iterations_scale, cfg.thresholds_hint * iterations_scale)
+            q = self.evaluate(frame, T)[0]
+            if best is None or q > best[0]:
+                best = (q, T)
+        self._polish(frame, best[1])
+
+    def init_from_box(self, frame: Frame, box: np.ndarray, up_cam: np.ndarray,
+                      rotations: tuple[np.ndarray, ...] = ()) -> bool:
+        """Initialise from a detection box (x1, y1, x2, y2): Eq. 3 position from the box centre and the
+        median depth of its central region, +Z along the table normal ``up_cam`` (camera frame), and
+        the best of several yaw hypotheses after refinement; ``rotations`` adds hypotheses with other
+        orientations (e.g. the last tracked one of a part in the hand). Returns False when the box has no depth."""
+        cfg = self.cfg
+        x1, y1, x2, y2 = np.asarray(box, float)
+        uv = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
+        h, w = frame.shape
+        a, b = (x2 - x1) / 4, (y2 - y1) / 4
+        u0, u1 = int(max(uv[0] - a, 0)), int(min(uv[0] + a + 1, w))
+        v0, v1 = int(max(uv[1] - b, 0)), int(min(uv[1] + b + 1, h))
+        patch = frame.depth[v0:v1, u0:u1]
+        if np.sum(patch > 0) < 3:
+            return False
+        z_med = float(np.median(patch[patch > 0]))
+        self._hist_from_box(frame, box, z_med)
+        period = yaw_period(self.name)
+        n_hyp = 1 if period == 0 else (cfg.yaw_hypotheses_full if period >= 2 * np.pi - 1e-9
+                                       else cfg.yaw_hypotheses_periodic)
+        self.up_cam = np.asarray(up_cam, float)
+        best = None
+        hyps = [(period * k / n_hyp, None) for k in range(n_hyp)] + [(0.0, R) for R in rotations]
+        for yaw, R in hyps:
+            T0 = self._box_pose(frame.K, uv, z_med, up_cam, yaw, R)
+            T = self.refine(frame, T0, cfg.scales_init, cfg.thresholds_init)
+            q, _, _ = self.evaluate(frame, T)
+            if best is None or q > best[0]:
+                best = (q, T)
+        self._polish(frame, best[1])
+        return True
+
+    def _box_pose(self, K: np.ndarray, uv: np.ndarray, z_med: float, up_cam: np.ndarray, yaw: float,
+                  R_given: np.ndarray | None = None) -> np.ndarray:
+        """Table-aligned pose whose bounding-box centre lies on the ray through ``uv``, at the depth where
+        the visible surface near the centre would read ``z_med``."""
+        z = up_cam / np.linalg.norm(up_cam)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(ref, z)
+        x /= np.linalg.norm(x)
+        R0 = np.stack([x, np.cross(z, x), z], axis=1)
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = R0 @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) if R_given is None else R_given
+        ray = np.array([(uv[0] - K[0, 2]) / K[0, 0], (uv[1] - K[1, 2]) / K[1, 1], 1.0])
+        m = self.model
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = ray * z_med - R @ m.centre
+        # depth offset between the centre and the visible surface around it, from the model's surface points
+        v = m.nearest_view(T)
+        S = m.surface_pts[v] @ R.T + T[:3, 3]
+        c_cam = R @ m.centre + T[:3, 3]
+        near = np.linalg.norm(S[:, :2] / S[:, 2:3] - c_cam[:2] / c_cam[2], axis=1) < 0.5 * m.radius / c_cam[2]
+        dz = c_cam[2] - (np.median(S[near, 2]) if near.any() else S[:, 2].min())
+        T[:3, 3] = ray * (z_med + dz) - R @ m.centre
+        return T
+
+    def _hist_from_box(self, frame: Frame, box: np.ndarray, z_med: float) -> None:
+        h, w = frame.shape
+        x1, y1, x2, y2 = np.asarray(box, float)
+        cx, cy, bw, bh = (x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1
+        vv, uu = np.mgrid[0:h, 0:w]
+        core = (np.abs(uu - cx) < 0.3 * bw) & (np.abs(vv - cy) < 0.3 * bh) & (np.abs(frame.depth - z_med) < 0.02)
+        box_m = (np.abs(uu - cx) < 0.5 * bw + 1) & (np.abs(vv - cy) < 0.5 * bh + 1)
+        ring = (np.abs(uu - cx) < 0.5 * bw + max(6, 0.5 * bw)) & (np.abs(vv - cy) < 0.5 * bh + max(6, 0.5 * bh))
+        self.hist.update(frame.cidx[core], frame.cidx[ring & ~box_m], reset=True)
+
+    def _hist_from_pose(self, frame: Frame, T: np.ndarray) -> None:
+        m = self.model
+        v = m.nearest_view(T)
+        S = m.surface_pts[v] @ T[:3, :3].T + T[:3, 3]
+        uv = S[:, :2] / S[:, 2:3] * [frame.K[0, 0], frame.K[1, 1]] + frame.K[:2, 2]
+        x1, y1 = uv.min(0)
+        x2, y2 = uv.max(0)
+        self._hist_from_box(frame, np.array([x1, y1, x2, y2]), float(np.median(S[:, 2])))
+
+    # ------------------------------------------------------------------ outputs
+    def pixel(self, K: np.ndarray) -> np.ndarray:
+        """Pixel (u, v) of the part's bounding-box centre at the current pose (NaN when none)."""
+        if self.T is None:
+            return np.full(2, np.nan)
+        Xc = self.T[:3, :3] @ self.model.centre + self.T[:3, 3]
+        return Xc[:2] / Xc[2] * [K[0, 0], K[1, 1]] + K[:2, 2]
+
+    def contour_px(self, K: np.ndarray) -> np.ndarray:
+        m = self.model
+        v = m.nearest_view(self.T)
+        X = m.contour_pts[v] @ self.T[:3, :3].T + self.T[:3, 3]
+        return X[:, :2] / X[:, 2:3] * [K[0, 0], K[1, 1]] + K[:2, 2]
+
