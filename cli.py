@@ -14,9 +14,14 @@ Thin by design: parse arguments, call one stage, turn user errors into one line 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+
+# Before torch is imported: OpenMP threads that spin while waiting make a 2-thread detector 6x slower on a
+# loaded 2-core machine (2.9 vs 16.7 frames/s measured); passive waiting costs nothing when idle.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from pipeline.errors import NotImplementedYet, UserError
 
@@ -72,7 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Representation (if absent) → kinetic-energy segmentation → procedure chain with "
                                    "goal and grasp poses → Cartesian DMP / DA-DMP per procedure → skill.json + plots.")
     p.add_argument("demo_dir", type=Path, help="recording folder")
-    p.add_argument("--out", type=Path, required=True, help="output folder for skill/ (skill.json + plots)")
+    p.add_argument("--out", type=Path, required=True, help="skill folder to write (skill.json + plots/)")
+    p.add_argument("--repr", type=Path, default=None,
+                   help="representation.npz to learn from (default: DEMO_DIR/../repr/representation.npz, made by "
+                        "`replay` when absent)")
     _force(p)
 
     p = sub.add_parser("execute", help="run a learned skill on new random layouts with the simulated UR5",
@@ -93,12 +101,29 @@ def build_parser() -> argparse.ArgumentParser:
     _seed(p)
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default: 2)")
     p.add_argument("--shard", default=None, help="i/n: write only shard i of n (to split one dataset over machines)")
+    p.add_argument("--size", default="640x480", help="image size WxH; fx scales with W (default: 640x480)")
+    _force(p)
 
     p = sub.add_parser("train-detector", help="train YOLOX on a synthetic dataset")
     p.add_argument("dataset", type=Path, help="dataset folder written by `synth`")
     p.add_argument("--out", type=Path, required=True, help="weights file to write")
     p.add_argument("--model", choices=("nano", "tiny"), default="nano", help="model size (default: nano)")
     p.add_argument("--epochs", type=int, default=30, help="training epochs (default: 30)")
+    p.add_argument("--val", type=Path, default=None, help="COCO val folder (written by `synth`): mAP every epoch")
+    p.add_argument("--input-size", default="640x480",
+                   help="letterbox size WxH, multiples of 32, the same at inference (default: 640x480)")
+    p.add_argument("--crop", default="320x320", help="training crop size WxH of the letterboxed image (default: "
+                                                     "320x320)")
+    p.add_argument("--batch", type=int, default=16, help="images per iteration (default: 16)")
+    p.add_argument("--optimizer", choices=("adamw", "sgd"), default="adamw",
+                   help="adamw (default: fast from scratch on a CPU budget) or sgd (the YOLOX paper's)")
+    p.add_argument("--lr", type=float, default=None, help="base learning rate (default: 4e-3 adamw, 0.01*batch/64 sgd)")
+    p.add_argument("--no-aug-epochs", type=int, default=None,
+                   help="final epochs without Mosaic/MixUp, with the L1 loss (default: 15%% of the epochs)")
+    p.add_argument("--val-images", type=int, default=200, help="at most this many val images per epoch (default: 200)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1; the machine is shared)")
+    p.add_argument("--resume", action="store_true", help="continue from WEIGHTS.ckpt (written after every epoch)")
+    _seed(p)
 
     p = sub.add_parser("demo", help="the main job: record → learn → execute on built-in defaults, one summary")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default: runs/demo)")
@@ -118,11 +143,46 @@ def _not_yet(what: str, issue: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from pipeline.representation.replay import print_summary, replay
+
+    print_summary(replay(args.demo_dir, args.out, force=args.force))
+    return 0
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
 
     cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout)
     print_summary(record(args.out, cfg, force=args.force))
+    return 0
+
+
+def cmd_train_detector(args: argparse.Namespace) -> int:
+    from pipeline.representation.detector.train import TrainConfig, parse_wxh, train
+
+    train(TrainConfig(dataset=args.dataset, out=args.out, model=args.model, epochs=args.epochs, val=args.val,
+                      input_hw=parse_wxh(args.input_size, "--input-size"), crop_hw=parse_wxh(args.crop, "--crop"),
+                      batch=args.batch, optimizer=args.optimizer, lr=args.lr, no_aug_epochs=args.no_aug_epochs,
+                      val_images=args.val_images, threads=args.threads, resume=args.resume, seed=args.seed))
+    return 0
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from pipeline.imitation.learn import learn
+
+    learn(args.demo_dir, args.out, force=args.force, repr_path=args.repr)
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from synth.config import SynthConfig, parse_shard, parse_size
+    from synth.generate import generate, print_summary
+
+    width, height = parse_size(args.size)
+    cfg = SynthConfig(images=args.images, seed=args.seed, width=width, height=height, workers=args.workers,
+                      shard=parse_shard(args.shard))
+    print_summary(generate(args.out, cfg, force=args.force))
     return 0
 
 
@@ -138,13 +198,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.out)
 
 
+def cmd_execute(args: argparse.Namespace) -> int:
+    from pipeline.imitation.skill import load_skill
+
+    load_skill(args.skill_dir)  # a bad skill file fails here, before the simulator is even imported
+    from pipeline.reproduction.batch import print_summary, run_execute
+
+    report = run_execute(args.skill_dir, args.out, cases=args.cases, seed=args.seed, scenario=args.scenario,
+                         open_loop=args.open_loop, force=args.force)
+    print_summary(report, args.out)
+    return 0
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "record": cmd_record,
-    "replay": _not_yet("replay (detector + 6-DoF tracker)", "issues 4 and 5"),
-    "learn": _not_yet("learn (segmentation, procedure chain, DMPs)", "issue 6"),
-    "execute": _not_yet("execute (closed-loop execution on the UR5)", "issue 7"),
-    "synth": _not_yet("synth (synthetic detector data)", "issue 4"),
-    "train-detector": _not_yet("train-detector (YOLOX training)", "issue 4"),
+    "replay": cmd_replay,
+    "learn": cmd_learn,
+    "execute": cmd_execute,
+    "synth": cmd_synth,
+    "train-detector": cmd_train_detector,
     "demo": cmd_demo,
     "bench": cmd_bench,
 }

@@ -44,7 +44,14 @@ def test_bad_argument_is_one_line_and_exit_2():
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
 
 
-def test_missing_stage_says_not_implemented_without_traceback(tmp_path):
-    r = run("train-detector", str(tmp_path), "--out", str(tmp_path / "w.pt"))
-    assert r.returncode == 2
-    assert "not implemented yet" in r.stderr and "Traceback" not in r.stderr
+def test_user_errors_of_every_stage_are_one_line_without_traceback(tmp_path):
+    cases = [
+        ("train-detector", str(tmp_path), "--out", str(tmp_path / "w.pt")),  # a dataset folder without annotations
+        ("replay", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")),
+        ("learn", str(tmp_path / "nowhere"), "--out", str(tmp_path / "s")),
+        ("execute", str(tmp_path), "--out", str(tmp_path / "e")),  # no skill.json there
+    ]
+    for args in cases:
+        r = run(*args)
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, (args, r.stderr)

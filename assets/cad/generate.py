@@ -25,6 +25,14 @@ Clearances (documented in assembly.json too):
 These are the smallest values with which PyBullet's convex-hull contacts (their collision margin
 is a fraction of a millimetre) let an aligned part drop in, while a gear turned by half a tooth
 pitch lands tooth-on-tooth and stays ≥ 5 mm high (see tests/assets/test_cad.py).
+
+Lead-in chamfers (collision only, ``CHAMFER`` = 1 mm at 45°): the plate's holes and the gears' bores
+widen at their entry, the shafts' ends and the peg's top narrow, each chamfer a ring of 12 boxes
+tilted by 45° (rpy pitch) whose inner faces form a 12-sided frustum. With them a part up to ~2 mm off
+the axis is pushed onto it by the contact (what the robot's F/T-guided insertion follows); without
+them a shaft 1 mm off lands flat on the rim (measured). The visual meshes have no chamfers (1 mm, below
+what the tracker resolves). Bottom-face chamfers start 0.05 mm above the face so that they do not
+rest on the table (every resting box adds contacts to each physics step).
 """
 
 from __future__ import annotations
@@ -49,6 +57,11 @@ MODULE = 0.002  # gear module m
 PRESSURE_ANGLE = math.radians(20.0)
 GEAR_THICKNESS = 0.010
 RADIAL_CLEARANCE = 0.0003  # gear bore ↔ shaft or peg
+# Lead-in chamfers (45°, collision only): hole and bore entries widen by CHAMFER, shaft and peg ends
+# narrow by CHAMFER, so a part up to ~2 mm off the axis is guided in by the contact forces (the
+# robot's F/T-guided insertion moves along them); without them 1 mm off lands flat on the rim.
+CHAMFER = 0.001
+LIFT_M = 0.00005  # a chamfer on a bottom face starts this far above it (it must not rest on the table)
 HOLE_CLEARANCE = 0.0002  # shaft ↔ plate hole (a snug fit so a shaft stands upright)
 BACKLASH = 0.0006
 PEG_DIAMETER = 0.012
@@ -109,12 +122,14 @@ def _tooth(z: int, k: int) -> sg.Polygon:
 @dataclass(frozen=True)
 class Primitive:
     """A collision box in the part frame: full extents ``size`` (x, y, z), centred at ``xyz``,
-    turned by ``yaw`` about +Z. (Only boxes: see :func:`_solid_polygon_prism`.)"""
+    tilted by ``pitch`` about its y axis, then turned by ``yaw`` about +Z. (Only boxes: see
+    :func:`_solid_polygon_prism`.)"""
 
     kind: str
     size: tuple[float, ...]
     xyz: tuple[float, float, float]
     yaw: float = 0.0
+    pitch: float = 0.0  # about the box's own y axis, before the yaw (URDF rpy = 0, pitch, yaw)
 
 
 def _ring_of_boxes(centre, r_in: float, r_out: float, z0: float, z1: float,
@@ -143,6 +158,32 @@ def _solid_polygon_prism(centre, radius: float, z0: float, z1: float, n: int) ->
     return [Primitive("box", (2 * r_face, 2 * half_len, z1 - z0),
                       (centre[0], centre[1], 0.5 * (z0 + z1)), 2 * math.pi * i / n)
             for i in range(n // 2)]
+
+
+def _chamfer_ring(centre, r_edge: float, z_edge: float, c: float, inward: bool, up: bool,
+                  n: int) -> list[Primitive]:
+    """A 45° chamfer of depth ``c`` as n square boxes tilted by 45° (diamonds in the r-z plane).
+
+    The chamfer face runs from (r_edge, z_edge) to (r_edge ± c, z_edge ± c): for a hole or bore
+    (``inward=False``: material outside) it widens the opening by c at the face z_edge; for a solid
+    end (``inward=True``) it narrows the end by c. ``up``: the free face lies above the chamfer
+    (a hole's top entry, a shaft's top end) or below it. Each diamond's chamfer face is one facet
+    of an n-sided pyramid frustum; the rest of the diamond lies inside material that other boxes
+    already fill, so the opening is never smaller than the straight part's."""
+    s = c * math.sqrt(2.0)
+    dz = -c if up else c  # from the free face into the part
+    if inward:  # solid: the diamond's outer vertex on the n-gon's face plane
+        r_face = r_edge * math.cos(math.pi / n)
+        rc, half_len = r_face - c, r_face * math.tan(math.pi / n)
+    else:  # opening: longer boxes only reach further into material, never into the opening
+        rc, half_len = r_edge + c, (r_edge + 2 * c) * math.tan(math.pi / n)
+    zc = z_edge + dz
+    out = []
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        out.append(Primitive("box", (s, 2 * half_len, s), (centre[0] + rc * math.cos(a),
+                                                           centre[1] + rc * math.sin(a), zc), a, math.pi / 4))
+    return out
 
 
 def _rectangles_minus_squares(x0, y0, x1, y1, squares) -> list[tuple[float, float, float, float]]:
@@ -199,7 +240,14 @@ def _gear(name: str) -> PartGeometry:
     # trapezoid (full thickness at the pitch circle below it, tip thickness above it), so the
     # collision tooth is never fatter than the visual one and the backlash is kept. (One narrow box
     # per tooth was tried: tips then slide off each other and a gear half a pitch off seats.)
-    collision = _ring_of_boxes((0.0, 0.0), r_bore, r_f, 0.0, GEAR_THICKNESS, BORE_WEDGES)
+    # Bore: the body ring open to r_bore + CHAMFER over the full thickness, an inner ring down to r_bore
+    # from CHAMFER up, and the 45° lead-in between (the gear goes down onto its shaft: the entry is the
+    # bottom face). The lead-in starts LIFT_M above the bottom face so that only the body ring touches
+    # the table, as before the chamfer (each box on the table costs contacts at every physics step).
+    r_inner_out = (r_bore + CHAMFER + 0.0005) / math.cos(math.pi / BORE_WEDGES)
+    collision = (_ring_of_boxes((0.0, 0.0), r_bore + CHAMFER, r_f, 0.0, GEAR_THICKNESS, BORE_WEDGES)
+                 + _ring_of_boxes((0.0, 0.0), r_bore, r_inner_out, CHAMFER, GEAR_THICKNESS, BORE_WEDGES)
+                 + _chamfer_ring((0.0, 0.0), r_bore, LIFT_M, CHAMFER, inward=False, up=False, n=BORE_WEDGES))
     r_a = r_p + MODULE
     r_in = r_f * math.cos(math.pi / BORE_WEDGES) - 0.2 * MODULE
     s_pitch = 0.5 * math.pi * MODULE - 0.5 * BACKLASH
@@ -219,7 +267,12 @@ def _shaft(name: str) -> PartGeometry:
     spec = SHAFT1 if name == "shaft1" else SHAFT2
     r = 0.5 * spec["diameter"]
     mesh = _cylinder(r, 0.0, spec["length"])
-    prims = _solid_polygon_prism((0.0, 0.0), r, 0.0, spec["length"], SHAFT_SIDES)
+    # Both ends chamfered: the bottom goes into the plate, the top into a gear's bore.
+    L, c = spec["length"], CHAMFER
+    prims = (_solid_polygon_prism((0.0, 0.0), r, c, L - c, SHAFT_SIDES)
+             + _solid_polygon_prism((0.0, 0.0), r - c, 0.0, L, SHAFT_SIDES)
+             + _chamfer_ring((0.0, 0.0), r, LIFT_M, c, inward=True, up=False, n=SHAFT_SIDES)
+             + _chamfer_ring((0.0, 0.0), r, L, c, inward=True, up=True, n=SHAFT_SIDES))
     return PartGeometry(name, mesh, prims, "steel")
 
 
@@ -244,14 +297,19 @@ def _baseplate() -> PartGeometry:
     squares = []
     for c, r in holes.values():
         b, a = r + 1.5e-3, r + 6e-3
-        pieces += _ring_of_boxes(c, r, b * math.sqrt(2) / math.cos(math.pi / BORE_WEDGES) + 1e-4,
-                                 z_hole, th, BORE_WEDGES)
+        r_ring = b * math.sqrt(2) / math.cos(math.pi / BORE_WEDGES) + 1e-4
+        pieces += _ring_of_boxes(c, r, r_ring, z_hole, th - CHAMFER, BORE_WEDGES)
+        pieces += _ring_of_boxes(c, r + CHAMFER, r_ring, th - CHAMFER, th, BORE_WEDGES)
+        pieces += _chamfer_ring(c, r, th, CHAMFER, inward=False, up=True, n=BORE_WEDGES)
         x, y = c
         pieces += [_box(x - a, y - a, x + a, y - b, z_hole, th), _box(x - a, y + b, x + a, y + a, z_hole, th),
                    _box(x - a, y - b, x - b, y + b, z_hole, th), _box(x + b, y - b, x + a, y + b, z_hole, th)]
         squares.append((x - a, y - a, x + a, y + a))
     pieces += [_box(*rc, z_hole, th) for rc in _rectangles_minus_squares(-sx / 2, -sy / 2, sx / 2, sy / 2, squares)]
-    pieces += _solid_polygon_prism(lay["peg"], 0.5 * PEG_DIAMETER, th, th + PEG_HEIGHT, SHAFT_SIDES)
+    r_peg, top = 0.5 * PEG_DIAMETER, th + PEG_HEIGHT
+    pieces += _solid_polygon_prism(lay["peg"], r_peg, th, top - CHAMFER, SHAFT_SIDES)
+    pieces += _solid_polygon_prism(lay["peg"], r_peg - CHAMFER, th, top, SHAFT_SIDES)
+    pieces += _chamfer_ring(lay["peg"], r_peg, top, CHAMFER, inward=True, up=True, n=SHAFT_SIDES)
     return PartGeometry("baseplate", visual, pieces, "aluminium")
 
 
@@ -319,6 +377,7 @@ def assembly_spec() -> dict:
             "radial_shaft_hole": HOLE_CLEARANCE,
             "tooth_backlash_at_pitch": BACKLASH,
         },
+        "lead_in_chamfer_m": CHAMFER,
         "parts": parts,
     }
 
@@ -338,7 +397,7 @@ def _collision_xml(prims: list[Primitive]) -> str:
     for p in prims:
         geom = f'<box size="{p.size[0]:.7f} {p.size[1]:.7f} {p.size[2]:.7f}"/>'
         xyz = " ".join(f"{v:.7f}" for v in p.xyz)
-        rows.append(f'    <collision><origin xyz="{xyz}" rpy="0 0 {p.yaw:.9f}"/>'
+        rows.append(f'    <collision><origin xyz="{xyz}" rpy="0 {p.pitch:.9f} {p.yaw:.9f}"/>'
                     f"<geometry>{geom}</geometry></collision>")
     return "\n".join(rows)
 

@@ -12,11 +12,41 @@
       <geometry><mesh filename="shaft2.obj" scale="1 1 1"/></geometry>
       <material name="shaft2_colour"><color rgba="0.600 0.250 0.750 1.000"/></material>
     </visual>
-    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0 0.000000000"/><geometry><box size="0.0135230 0.0036235 0.0550000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0 0.523598776"/><geometry><box size="0.0135230 0.0036235 0.0550000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0 1.047197551"/><geometry><box size="0.0135230 0.0036235 0.0550000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0 1.570796327"/><geometry><box size="0.0135230 0.0036235 0.0550000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0 2.094395102"/><geometry><box size="0.0135230 0.0036235 0.0550000"/></geometry></collision>
-    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0 2.617993878"/><geometry><box size="0.0135230 0.0036235 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 0.000000000"/><geometry><box size="0.0135230 0.0036235 0.0530000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 0.523598776"/><geometry><box size="0.0135230 0.0036235 0.0530000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 1.047197551"/><geometry><box size="0.0135230 0.0036235 0.0530000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 1.570796327"/><geometry><box size="0.0135230 0.0036235 0.0530000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 2.094395102"/><geometry><box size="0.0135230 0.0036235 0.0530000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 2.617993878"/><geometry><box size="0.0135230 0.0036235 0.0530000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 0.000000000"/><geometry><box size="0.0115911 0.0031058 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 0.523598776"/><geometry><box size="0.0115911 0.0031058 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 1.047197551"/><geometry><box size="0.0115911 0.0031058 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 1.570796327"/><geometry><box size="0.0115911 0.0031058 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 2.094395102"/><geometry><box size="0.0115911 0.0031058 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0000000 0.0275000" rpy="0 0.000000000 2.617993878"/><geometry><box size="0.0115911 0.0031058 0.0550000"/></geometry></collision>
+    <collision><origin xyz="0.0057615 0.0000000 0.0010500" rpy="0 0.785398163 0.000000000"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0049896 0.0028807 0.0010500" rpy="0 0.785398163 0.523598776"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0028807 0.0049896 0.0010500" rpy="0 0.785398163 1.047197551"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0057615 0.0010500" rpy="0 0.785398163 1.570796327"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0028807 0.0049896 0.0010500" rpy="0 0.785398163 2.094395102"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0049896 0.0028807 0.0010500" rpy="0 0.785398163 2.617993878"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0057615 0.0000000 0.0010500" rpy="0 0.785398163 3.141592654"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0049896 -0.0028807 0.0010500" rpy="0 0.785398163 3.665191429"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0028807 -0.0049896 0.0010500" rpy="0 0.785398163 4.188790205"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0057615 0.0010500" rpy="0 0.785398163 4.712388980"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0028807 -0.0049896 0.0010500" rpy="0 0.785398163 5.235987756"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0049896 -0.0028807 0.0010500" rpy="0 0.785398163 5.759586532"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0057615 0.0000000 0.0540000" rpy="0 0.785398163 0.000000000"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0049896 0.0028807 0.0540000" rpy="0 0.785398163 0.523598776"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0028807 0.0049896 0.0540000" rpy="0 0.785398163 1.047197551"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0000000 0.0057615 0.0540000" rpy="0 0.785398163 1.570796327"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0028807 0.0049896 0.0540000" rpy="0 0.785398163 2.094395102"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0049896 0.0028807 0.0540000" rpy="0 0.785398163 2.617993878"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0057615 0.0000000 0.0540000" rpy="0 0.785398163 3.141592654"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0049896 -0.0028807 0.0540000" rpy="0 0.785398163 3.665191429"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0028807 -0.0049896 0.0540000" rpy="0 0.785398163 4.188790205"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="-0.0000000 -0.0057615 0.0540000" rpy="0 0.785398163 4.712388980"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0028807 -0.0049896 0.0540000" rpy="0 0.785398163 5.235987756"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
+    <collision><origin xyz="0.0049896 -0.0028807 0.0540000" rpy="0 0.785398163 5.759586532"/><geometry><box size="0.0014142 0.0036235 0.0014142"/></geometry></collision>
   </link>
 </robot>

@@ -14,9 +14,10 @@ from pipeline.errors import NotImplementedYet
 from pipeline.io.atomic import atomic_write_json
 from pipeline.report import table
 
-IMPLEMENTED = {"dmp": "pipeline.bench.dmp"}
-PENDING = {"segmentation": "issue 6", "detector": "issue 4", "tracker": "issue 5",
-           "execute": "issue 7", "pipeline": "issue 7"}
+IMPLEMENTED = {"dmp": "pipeline.bench.dmp", "segmentation": "pipeline.bench.segmentation",
+               "tracker": "pipeline.bench.tracker", "detector": "pipeline.bench.detector",
+               "execute": "pipeline.bench.execute", "pipeline": "pipeline.bench.pipeline"}
+PENDING: dict[str, str] = {}
 
 
 def run_bench(name: str, json_out: Path, seed: int = 0) -> int:

@@ -1,0 +1,140 @@
+"""``python cli.py execute``: run a learned skill on N new seeded layouts and report.
+
+    python cli.py execute runs/d0/skill --out runs/d0/exec --cases 3 --seed 100 --scenario clutter
+
+    for each case:  build_case(seed + k) ──► Executor (camera → perception → Algorithm 2 on the UR5)
+                      └─ after each procedure: 1 s settle ──► scoring (simulator ground truth, after the fact)
+    ──► execute.json + summary.md (+ force plots of failed procedures), through a temp folder
+
+The observer is the camera + perception stage (``CameraObserver``); tests pass their own factory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from tqdm import tqdm
+
+from pipeline.errors import UserError
+from pipeline.io.atomic import atomic_dir
+from pipeline.reproduction.executor import ExecConfig, Executor
+from pipeline.reproduction.report import CaseResult, ExecutionReport, ProcedureRecord
+from pipeline.reproduction.safety import plot_force_trace
+from pipeline.reproduction.scenarios import SCENARIOS, build_case
+from pipeline.scoring import score_procedure
+from pipeline.sim.camera import CameraConfig
+
+log = logging.getLogger(__name__)
+
+
+def camera_observer_factory(cell):
+    """The real observer: the cell's calibrated camera and the perception stage (detector + tracker)."""
+    from pipeline.io.recording import CameraInfo
+    from pipeline.representation.perception import Perception
+    from pipeline.reproduction.observer import CameraObserver
+
+    info = CameraInfo.from_json(cell.camera_json())
+    return CameraObserver(cell, info, Perception(info))
+
+
+def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory: Callable = camera_observer_factory,
+             camera: CameraConfig | None = None, plot_dir: Path | None = None, progress: bool = True,
+             settle_s: float = 1.0) -> CaseResult:
+    t_wall = time.perf_counter()
+    case = build_case(seed, scenario, camera)
+    result = CaseResult(seed, scenario)
+    try:
+        ex = Executor(case.cell, observer_factory(case.cell), skill, cfg, events=case.events)
+        stop = False
+        bar = tqdm(range(len(skill.procedures)), desc=f"case seed {seed} ({scenario})", unit="proc",
+                   disable=not progress, leave=True)
+        for i in bar:
+            proc = skill.procedures[i]
+            if stop:
+                result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
+                                                         0.0, reason="not attempted (stopped after a failure)"))
+                continue
+            missing = [k for k in (proc.target, proc.reference) if k not in case.cell.bodies]
+            if missing:
+                result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
+                                                         0.0, reason=f"not in the scene: {', '.join(missing)}"))
+                continue
+            try:
+                out = ex.run_procedure(i)
+            except UserError:  # e.g. the detector's weights are missing: the run cannot go on at all
+                raise
+            except Exception as e:  # a bug must not lose the other cases' results: loud, recorded, go on
+                log.exception("procedure %d (%s) of case seed %d raised", i + 1, proc.target, seed)
+                print(f"ERROR in case seed {seed}, procedure {proc.target}: {type(e).__name__}: {e}")
+                result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
+                                                         0.0, reason=f"error: {type(e).__name__}: {e}"))
+                stop = stop or cfg.stop_after_failure
+                continue
+            ex.servo.hold(settle_s, watch=False)  # release + 1 s of settling before scoring
+            score = score_procedure(case.cell, proc.target, proc.reference)
+            rec = ProcedureRecord(proc.target, proc.reference, score.success and out.status == "released",
+                                  score.position_error_mm, score.tilt_deg, out.collision, out.reaction,
+                                  out.duration_s, reason=out.reason, lateral_mm=score.lateral_mm,
+                                  height_mm=score.height_mm, insert_status=out.insert_status,
+                                  peak_force_n=out.peak_force_n, slip_mm=out.slip_mm)
+            if not rec.success and out.status == "released" and not rec.reason:
+                rec.reason = (f"released but not seated ({score.lateral_mm:.1f} mm lateral, "
+                              f"{score.height_mm:+.1f} mm height, {score.tilt_deg:.1f}° tilt)")
+            if not rec.success and plot_dir is not None and out.force_trace is not None:
+                name = f"seed{seed}_{i + 1}_{proc.target}_force.png"
+                plot_force_trace(out.force_trace, Path(plot_dir) / name, cfg.collision_threshold_n,
+                                 title=f"seed {seed}, {proc.target} → {proc.reference}: {rec.reason}")
+                rec.force_plot = name
+            result.procedures.append(rec)
+            bar.set_postfix_str(f"{proc.target}: {'ok' if rec.success else 'FAIL'}")
+            if out.status == "failed" and cfg.stop_after_failure:
+                stop = True
+        bar.close()
+        if case.events is not None:
+            result.interference = getattr(case.events, "moved", None)
+    finally:
+        case.cell.close()
+    result.wall_s = time.perf_counter() - t_wall
+    return result
+
+
+def run_execute(skill_dir: Path, out: Path, cases: int = 3, seed: int = 0, scenario: str = "general",
+                open_loop: bool = False, force: bool = False, observer_factory: Callable = camera_observer_factory,
+                camera: CameraConfig | None = None, cfg: ExecConfig | None = None) -> ExecutionReport:
+    from pipeline.imitation.skill import load_skill
+
+    if cases < 1:
+        raise UserError(f"--cases must be at least 1, got {cases}")
+    if scenario not in SCENARIOS:
+        raise UserError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+    skill = load_skill(skill_dir)
+    cfg = cfg or ExecConfig()
+    cfg = dataclasses.replace(cfg, closed_loop=not open_loop)
+    report = ExecutionReport(str(skill_dir), cfg.closed_loop, scenario, config=_plain(dataclasses.asdict(cfg)))
+    with atomic_dir(Path(out), force=force) as tmp:
+        for k in range(cases):
+            report.add_case(run_case(skill, seed + k, scenario, cfg, observer_factory, camera, plot_dir=tmp))
+            report.write(tmp)  # complete and valid after every case
+    return report
+
+
+def _plain(d):
+    if isinstance(d, dict):
+        return {k: _plain(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_plain(v) for v in d]
+    return d
+
+
+def print_summary(report: ExecutionReport, out: Path) -> None:
+    print()
+    print(report.table())
+    print()
+    print(f"success rate {100 * report.success_rate:.1f} % of {len(report.procedures)} procedures "
+          f"({'closed' if report.closed_loop else 'open'} loop, {report.scenario}); "
+          f"collisions detected: {sum(p.collision for p in report.procedures)}")
+    print(f"wrote {Path(out) / 'execute.json'} and {Path(out) / 'summary.md'}")

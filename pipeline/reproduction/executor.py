@@ -1,0 +1,436 @@
+"""Closed-loop execution of a learned skill on the simulated UR5 (Algorithm 2 of the paper, extended).
+
+    >>> ex = Executor(cell, observer, skill, ExecConfig(closed_loop=True))
+    >>> outcome = ex.run_procedure(0)        # ProcedureOutcome: status, reason, collision, timings
+
+Per procedure i (O+ = target, O⊥ = reference), with only camera observations and the robot's own
+joints and wrist F/T::
+
+    observe O+ (and O⊥)  ─►  grasp plan  ─►  hover, [re-observe O+]  ─►  descend, close (20 N), lift
+        ─►  tare F/T ("the value after grasp")  ─►  [observe O+ in hand (hint: FK · grasp) and O⊥]
+        ─►  DA-DMP from the observed O+-in-O⊥ pose to the learned goal  ─►  Eq. (21) per control period
+        ─►  [final approach: re-observe, goal filtering through the DMP's set_goal]  ─►  hover on the axis
+        ─►  F/T-guided compliant insertion (+ tooth-phase search)  ─►  release, retreat
+
+[…] = closed loop only; ``closed_loop=False`` is the paper's ablation without re-observation after grasp.
+Eq. (21): T_base_tcp(t) = T_base_cam · T_cam_ref · T_ref_target(t) · T_target_tcp, with T_target_tcp
+measured in the hand as (T_base_cam · T_cam_target)⁻¹ · T_base_tcp(FK). A wrist force change over
+10 N from the value after the grasp at any time is a collision: stop, open, retreat upward, fail.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline import geometry as G
+from pipeline.product import load_assembly, meshing_yaw, nearest_congruent
+from pipeline.reproduction.grasp import part_shape, part_vertices, plan_grasp
+from pipeline.reproduction.insertion import InsertConfig, insert
+from pipeline.reproduction.motion import COLLISION, OK, Servo
+from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_axis, snap_upright
+from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
+
+UP = np.array([0.0, 0.0, 1.0])
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ExecConfig:
+    closed_loop: bool = True
+    collision_threshold_n: float = COLLISION_THRESHOLD_N
+    stop_after_failure: bool = False  # False: go on with the next procedure
+    grip_force_n: float = 20.0
+    hover_m: float = 0.10  # pre-grasp and lift height along the part axis (clutter is up to 8 cm tall)
+    transfer_s: float = 1.5
+    descend_speed_m_s: float = 0.12  # to/from the hover, down to final_m above the grasp
+    final_speed_m_s: float = 0.03  # the last final_m before the grasp, the first after it
+    final_m: float = 0.02
+    approach_speed_m_s: float = 0.05
+    observe_n: int = 3  # static observations fused (closed loop)
+    online_period_s: float = 0.5  # re-observation period during the final approach (closed loop)
+    final_fraction: float = 0.4  # the last part of the DMP during which it re-observes
+    reobserve_move_m: float = 0.003  # O+ moved more than this at the pre-grasp hover: plan again
+    snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
+    upright_prior_deg: float = 3.0
+    jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
+    engage_margin_m: float = 0.006
+    release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
+    gear_release_depth_m: float | None = 0.004  # gears: let go this far below the last contact (None: push home)
+    max_dmp_extra_s: float = 2.0
+    insert: InsertConfig = field(default_factory=InsertConfig)
+
+
+@dataclass
+class ProcedureOutcome:
+    target: str
+    reference: str
+    status: str = "pending"  # released | failed
+    reason: str = ""
+    collision: bool = False
+    reaction: str = ""
+    duration_s: float = 0.0
+    phases_s: dict = field(default_factory=dict)
+    peak_force_n: float = 0.0
+    insert_status: str = ""
+    slip_mm: float | None = None  # in-hand shift (plan → in-hand observation); None: not seen in the hand
+    force_trace: object = None
+
+
+class ProcedureFailed(Exception):
+    def __init__(self, reason: str, collision: bool = False):
+        super().__init__(reason)
+        self.reason, self.collision = reason, collision
+
+
+class Executor:
+    def __init__(self, cell, observer: Observer, skill, cfg: ExecConfig | None = None, events=None):
+        self.cell, self.robot, self.observer, self.skill = cell, cell.robot, observer, skill
+        self.cfg = cfg or ExecConfig()
+        self.spec = load_assembly()
+        self.monitor = ForceMonitor(self.robot, self.cfg.collision_threshold_n, clock=lambda: cell.t_s)
+        self.servo = Servo(self.robot, self.monitor)
+        self.events = events  # scenario hooks: events.at(phase, executor)
+        self.mounted: list[str] = []  # parts this executor has assembled (it believes)
+        self.current = -1  # index of the procedure being run
+        self.q_home = np.asarray(self.robot.cfg.q_home, float)
+
+    # ------------------------------------------------------------------ helpers
+    def _event(self, phase: str) -> None:
+        log.debug("%s: %s at sim %.2f s (wall %.1f s)", self.skill.procedures[self.current].target, phase,
+                  self.cell.t_s, time.perf_counter())
+        self.monitor.set_phase(phase)
+        if self.events is not None:
+            self.events.at(phase, self)
+
+    def _check(self, status: str, what: str) -> None:
+        if status == COLLISION:
+            raise ProcedureFailed(f"collision during {what} (|Δf| = {self.monitor.last_delta_n:.1f} N "
+                                  f"> {self.monitor.threshold_n:g} N)", collision=True)
+        if status != OK:
+            raise ProcedureFailed(f"{status} during {what}")
+
+    def _observe(self, labels, hints=None, n: int = 1) -> dict:
+        return observe_averaged(self.observer, labels, n, step=lambda: self.servo.hold(0.02, watch=False), hints=hints)
+
+    def _upright(self, T: np.ndarray) -> np.ndarray:
+        return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg))
+
+    def _ref_pose(self, name: str, T: np.ndarray, mounted: bool) -> np.ndarray:
+        """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior);
+        a shaft standing in its 0.2 mm hole may lean by up to ~2.3° (1.8 mm at its top, measured), which
+        matters for what goes on it: its observed axis is kept."""
+        return T if (mounted and name != "baseplate") else self._upright(T)
+
+    def _fuse(self, key: str, T: np.ndarray) -> np.ndarray:
+        """Average with this procedure's earlier estimates of the same rigid pose (closed loop): the reference
+        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n."""
+        return self._avg.setdefault(key, PoseAverager()).add(T)
+
+    def _in_hand(self, T_b_tcp: np.ndarray, T_b_part: np.ndarray) -> np.ndarray:
+        """T_target_tcp measured in the hand. The part's position in the TCP frame is kept as observed;
+        its axis is taken along −Z_tcp when the estimate is within the upright prior (the parallel pads
+        hold it that way), so a tilt error of the estimate does not swing the part's position."""
+        T_tcp_part = snap_axis(G.invert(T_b_tcp) @ T_b_part, np.array([0.0, 0.0, -1.0]),
+                               math.radians(self.cfg.upright_prior_deg))
+        if self.cfg.jaw_centring:
+            # The symmetric jaws centre a round part between the pads: along the closing axis (Y_tcp) its
+            # axis is at 0 (measured < 0.2 mm, tests/sim/test_robot.py); only the other two directions can slip.
+            T_tcp_part[1, 3] = 0.0
+        return G.invert(T_tcp_part)
+
+    def _react(self) -> str:
+        """Post-collision reaction (paper): stop, open the gripper, retreat upward."""
+        self.robot.command_joints(self.robot.joint_positions())
+        self.robot.step_control(5)
+        self.robot.open()
+        self.servo.sync()
+        T_up = self.servo.T_cmd.copy()
+        T_up[:3, 3] += 0.05 * UP
+        self.servo.line(T_up, 0.05, watch=False)
+        return "stopped, opened gripper, retreated 5 cm up"
+
+    # ------------------------------------------------------------------ goal
+    def _goal(self, proc, T_b_ref: np.ndarray, T_b_part: np.ndarray, seen: dict) -> np.ndarray:
+        """T_ref_target at the end: the learned goal, refined to CAD and turned to mesh with the mate."""
+        g = np.asarray(proc.goal_pose, float).copy()
+        part = self.spec.parts.get(proc.target)
+        if self.cfg.snap_goal_to_cad and part is not None and part.reference == proc.reference:
+            nom = part.T_ref_part
+            if np.linalg.norm(g[:3, 3] - nom[:3, 3]) < 0.004 and G.axis_tilt(g[:3, :3], nom[:3, :3]) < math.radians(5):
+                yaw = math.atan2(*(nom[:3, :3].T @ g[:3, :3])[[1, 0], 0])
+                g = nom @ G.make_T(G.rot_z(yaw), np.zeros(3))
+        # yaw: the nearest equivalent of the learned one to the part's present yaw (symmetric parts)
+        R_rel = (T_b_ref[:3, :3] @ g[:3, :3]).T @ T_b_part[:3, :3]
+        if part is not None and part.meshes_with and part.meshes_with in seen and "baseplate" in seen:
+            T_b_plate = seen["baseplate"]
+            yaw_mesh = meshing_yaw(self.spec, proc.target, G.invert(T_b_plate) @ seen[part.meshes_with])
+            R_plate_now = T_b_plate[:3, :3].T @ T_b_part[:3, :3]
+            yaw_now = math.atan2(R_plate_now[1, 0], R_plate_now[0, 0])
+            yaw = nearest_congruent(yaw_now, yaw_mesh, 2 * math.pi / part.teeth)
+            R_b_goal = T_b_plate[:3, :3] @ G.rot_z(yaw)
+            g[:3, :3] = T_b_ref[:3, :3].T @ R_b_goal
+        elif part is not None and part.reference is not None:
+            # gears turn by whole tooth pitches (their look and collision are periodic), shafts freely
+            turn = math.atan2(R_rel[1, 0], R_rel[0, 0])
+            pitch = 2 * math.pi / part.teeth if part.teeth else None
+            g = g @ G.make_T(G.rot_z(pitch * round(turn / pitch) if pitch else turn), np.zeros(3))
+        return g
+
+    def _mounted_near_goal(self, proc, T_b_goal: np.ndarray, seen: dict) -> dict[str, np.ndarray]:
+        """Parts already assembled, as T_goal_part (their CAD mounted poses on the observed baseplate, seen
+        from the goal pose ``T_b_goal`` with the yaw the part will really have), for the pad clearance check."""
+        out = {}
+        if "baseplate" in seen:
+            T_b_plate = seen["baseplate"]
+        else:  # the reference's nominal place on the plate
+            T_b_plate = seen[proc.reference] @ G.invert(self.spec.T_base_part_mounted(proc.reference))
+        for name in self.mounted:
+            if name != proc.target and name != proc.reference:
+                out[name] = G.invert(T_b_goal) @ T_b_plate @ self.spec.T_base_part_mounted(name)
+        return out
+
+    def _contact_heights(self, proc, g: np.ndarray) -> tuple[float, ...]:
+        """Heights above the seat (along the axis) of the tops of mounted neighbours that overlap the
+        target's footprint at the goal (a mating gear's teeth), from the CAD chain."""
+        out = []
+        T_plate_goal = self.spec.T_base_part_mounted(proc.target)
+        r = part_shape(proc.target).radius_m
+        for name in self.mounted:
+            if name in (proc.target, proc.reference):
+                continue
+            T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
+            if np.linalg.norm(T[:2, 3]) < r + part_shape(name).radius_m:
+                top = T[2, 3] + part_shape(name).height_m
+                if top > 0.0:
+                    out.append(float(top))
+        return tuple(out)
+
+    def _engage_height(self, proc, g: np.ndarray) -> float:
+        """How far above the seat the part first meets the reference (CAD of the reference near the goal axis)."""
+        v = part_vertices(proc.reference)
+        r = part_shape(proc.target).radius_m + 0.002
+        near = np.linalg.norm(v[:, :2] - g[:2, 3], axis=1) < r
+        top = float(v[near, 2].max()) if np.any(near) else g[2, 3]
+        return max(top - g[2, 3], 0.0) + self.cfg.engage_margin_m
+
+    # ------------------------------------------------------------------ one procedure
+    def run_procedure(self, i: int) -> ProcedureOutcome:
+        proc = self.skill.procedures[i]
+        self.current = i
+        out = ProcedureOutcome(proc.target, proc.reference)
+        t0 = self.cell.t_s
+        self.monitor.trace = type(self.monitor.trace)()
+        self.monitor.tripped = None
+        self._avg: dict[str, PoseAverager] = {}  # per procedure: all estimates of the reference and in-hand pose
+        try:
+            self._run(proc, out)
+            out.status = "released"
+        except ProcedureFailed as e:
+            out.status, out.reason, out.collision = "failed", e.reason, e.collision
+            if e.collision:
+                out.reaction = self._react()
+            else:
+                self.robot.open()
+                self.servo.sync()
+                T_up = self.servo.T_cmd.copy()
+                T_up[:3, 3] += 0.05 * UP
+                self.servo.line(T_up, 0.05, watch=False)
+        out.duration_s = self.cell.t_s - t0
+        out.peak_force_n = self.monitor.trace.peak()
+        out.force_trace = self.monitor.trace
+        if out.status == "released":
+            self.mounted.append(proc.target)
+        return out
+
+    def pick(self, proc, seen: dict, g: np.ndarray):
+        """Grasp plan → hover → [re-observe] → descend → close → check the finger gap → lift. Returns the plan.
+
+        ``seen``: observed T_base_part (updated in place if O+ moved); ``g``: the goal T_ref_target."""
+        cfg, robot, servo = self.cfg, self.robot, self.servo
+        P, R = proc.target, proc.reference
+        for _attempt in range(3):
+            T_b_part = seen[P]
+            T_b_goal = seen[R] @ g
+            plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
+                              robot)
+            if plan.reason:
+                raise ProcedureFailed(plan.reason)
+            T_grasp = T_b_part @ plan.T_part_tcp
+            T_hover = T_grasp.copy()
+            T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]
+            robot.open(plan.open_width_m)
+            self._event("approach")
+            self._check(servo.joint_move(T_hover, cfg.transfer_s), "approach")
+            if not cfg.closed_loop:
+                break
+            again = self._observe([P], n=cfg.observe_n)
+            if P not in again:
+                raise ProcedureFailed(f"{P} lost from view at the pre-grasp pose")
+            T_new = self._upright(again[P].T_base_part)
+            if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) < cfg.reobserve_move_m:
+                break
+            seen[P] = T_new  # it moved (someone took it): plan the grasp again
+        else:
+            raise ProcedureFailed(f"{P} kept moving before the grasp")
+        self._event("descend")
+        T_near = T_grasp.copy()
+        T_near[:3, 3] += cfg.final_m * T_b_part[:3, 2]
+        self._check(servo.line(T_near, cfg.descend_speed_m_s, settle_s=0.0), "descent to the grasp")
+        self._check(servo.line(T_grasp, cfg.final_speed_m_s), "descent to the grasp")
+        held = robot.close(cfg.grip_force_n)
+        gap = robot.finger_gap_m()
+        if not held or abs(gap - plan.width_m) > 0.006:
+            raise ProcedureFailed(f"grasp missed {P} (finger gap {gap * 1e3:.1f} mm, "
+                                  f"expected {plan.width_m * 1e3:.1f})")
+        servo.sync()
+        self._event("lift")
+        T_near = servo.T_cmd.copy()
+        T_near[:3, 3] += cfg.final_m * UP
+        self._check(servo.line(T_near, cfg.final_speed_m_s, settle_s=0.0), "lift")
+        self._check(servo.line(T_hover, cfg.descend_speed_m_s, settle_s=0.3), "lift")
+        return plan
+
+    def _run(self, proc, out: ProcedureOutcome) -> None:
+        cfg, robot, servo = self.cfg, self.robot, self.servo
+        P, R = proc.target, proc.reference
+        mark = lambda name: out.phases_s.__setitem__(name, round(self.cell.t_s, 3))  # noqa: E731
+        servo.sync()
+        targets = [q.target for q in self.skill.procedures]
+        if R in targets and R not in self.mounted:
+            raise ProcedureFailed(f"its reference {R} was not assembled")
+        self.monitor.rebase("observe")  # empty gripper
+        self._event("observe")
+        labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
+                                                             if self.spec.parts[P].meshes_with else [])]))
+        seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted)
+                for k, o in self._observe(labels, n=cfg.observe_n).items()}
+        if P not in seen:
+            raise ProcedureFailed(f"{P} not found by the camera")
+        if R not in seen:
+            raise ProcedureFailed(f"{R} not found by the camera")
+        g = self._goal(proc, seen[R], seen[P], seen)
+        # ---- grasp
+        mark("grasp")
+        plan = self.pick(proc, seen, g)
+        self.monitor.rebase("transport")  # the paper's reference: the force after the grasp
+        mark("transport")
+        # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
+        T_tcp = servo.T_measured()
+        T_P_tcp = plan.T_part_tcp.copy()
+        T_b_ref = seen[R]
+        if cfg.closed_loop:
+            hint = {P: T_tcp @ G.invert(plan.T_part_tcp)}
+            inhand = self._observe(list(dict.fromkeys([P, R, "baseplate"])), hints=hint, n=cfg.observe_n)
+            if P in inhand:
+                T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, inhand[P].T_base_part))
+                out.slip_mm = 1e3 * float(np.linalg.norm(T_P_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
+            if R in inhand:
+                T_b_ref = self._fuse(R, self._ref_pose(R, inhand[R].T_base_part, R in self.mounted))
+                seen[R] = T_b_ref
+            if "baseplate" in inhand:
+                seen["baseplate"] = self._upright(inhand["baseplate"].T_base_part)
+            g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)
+        # ---- DA-DMP plan from the observed relative pose to the goal, followed online
+        self._event("transport")
+        T_ref_part0 = G.invert(T_b_ref) @ T_tcp @ G.invert(T_P_tcp)
+        da = proc.dmp
+        da.plan(G.T_to_pq(T_ref_part0), G.T_to_pq(g))
+        dmp = da.dmp_
+        dmp.configure(start=G.T_to_pq(T_ref_part0), goal=G.T_to_pq(g))
+        h_eng = self._engage_height(proc, g)
+        self._follow(dmp, g, T_b_ref, T_P_tcp, h_eng, out, proc, seen)
+        # ---- final approach: on the axis above the seat
+        mark("align")
+        self._event("align")
+        T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
+        T_pre = T_b_ref @ g @ T_P_tcp
+        T_pre[:3, 3] += h_eng * T_b_ref[:3, 2]
+        self._check(servo.line(T_pre, cfg.approach_speed_m_s), "alignment above the seat")
+        if cfg.closed_loop:
+            T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
+            T_pre = T_b_ref @ g @ T_P_tcp
+            T_pre[:3, 3] += h_eng * T_b_ref[:3, 2]
+            self._check(servo.line(T_pre, 0.02), "alignment above the seat")
+        # ---- insertion
+        mark("insert")
+        self._event("insert")
+        self.monitor.set_phase("insert")
+        T_seat = T_b_ref @ g @ T_P_tcp
+        part = self.spec.parts.get(P)
+        yaw_search = math.pi / part.teeth if part is not None and part.meshes_with else None
+        h_contact, more = h_eng - cfg.engage_margin_m, self._contact_heights(proc, g)
+        # A gear is let go once its bore is on the shaft and its teeth are past every mate's top: pushing a
+        # gear down its last millimetres with the stiff arm gave 10-24 N contact spikes (3 of 24 procedures,
+        # measured); sliding down by its own weight it seats.
+        release_below = (min((h_contact, *more)) - cfg.gear_release_depth_m
+                         if P.startswith("gear") and cfg.gear_release_depth_m is not None else None)
+        res = insert(servo, self.monitor, T_seat, T_b_ref[:3, 2], (T_b_ref @ g)[:3, 3], cfg.insert, yaw_search,
+                     contact_height_m=h_contact, more_contacts_m=more, release_engaged_m=cfg.release_engaged_m,
+                     release_below_m=release_below)
+        out.insert_status = res.status
+        log.debug("insert: %s", res)
+        if res.status == COLLISION:
+            self._check(COLLISION, "insertion")
+        # ---- release and retreat
+        mark("release")
+        self._event("release")
+        robot.open(plan.release_width_m)
+        servo.sync()
+        self.monitor.rebase("retreat")
+        T_up = servo.T_cmd.copy()
+        T_up[:3, 3] += cfg.hover_m * T_b_ref[:3, 2]
+        self._check(servo.line(T_up, cfg.descend_speed_m_s), "retreat")
+        if not res.ok:
+            raise ProcedureFailed(f"insertion {res.status}: {res.depth_left_m * 1e3:.1f} mm above the seat")
+
+    def _follow(self, dmp, g, T_b_ref0, T_P_tcp0, h_eng, out, proc, seen) -> None:
+        """Step the DMP at the control rate; Eq. (21) maps each pose to the TCP; goal filtering online."""
+        cfg, servo, dt = self.cfg, self.servo, self.robot.dt
+        tau = dmp.tau_
+        g_cmd = g.copy()
+        next_obs = (1.0 - cfg.final_fraction) * tau
+        n_max = int((tau + cfg.max_dmp_extra_s) / dt)
+        for k in range(n_max):
+            t = (k + 1) * dt
+            y, _ = dmp.step(dt=dt)
+            T_ref_part = G.pq_to_T(y)
+            lat = np.linalg.norm(T_ref_part[:2, 3] - g_cmd[:2, 3])
+            # Keep the part above the reference's top until it is on the axis (the demo's insertion is
+            # replaced by the compliant one).
+            T_ref_part[2, 3] = max(T_ref_part[2, 3], g_cmd[2, 3] + h_eng)
+            T_cmd = T_b_ref0 @ T_ref_part @ T_P_tcp0  # Eq. (21)
+            self._check(servo.tick(T_cmd), "transport")
+            if cfg.closed_loop and t >= next_obs and t < tau:
+                next_obs = t + cfg.online_period_s
+                T_b_ref, T_P_tcp, g_new = self._refine(proc, T_b_ref0, T_P_tcp0, g_cmd, seen, n=1)
+                # The same end-effector pose in the frame the DMP runs in (Eq. 21 with the new estimates).
+                g_cmd_dmp = G.invert(T_b_ref0) @ T_b_ref @ g_new @ T_P_tcp @ G.invert(T_P_tcp0)
+                dmp.set_goal(G.T_to_pq(g_cmd_dmp))
+                g_cmd = g_cmd_dmp
+            if t >= tau and lat < 0.0005:
+                break
+
+    def _refine(self, proc, T_b_ref, T_P_tcp, g, seen, n: int | None = None):
+        """Closed loop: re-observe O+ (in the hand) and O⊥, return the updated (T_b_ref, T_P_tcp, goal)."""
+        if not self.cfg.closed_loop:
+            return T_b_ref, T_P_tcp, g
+        P, R = proc.target, proc.reference
+        T_tcp = self.servo.T_measured()
+        labels = list(dict.fromkeys([P, R, "baseplate"] + ([self.spec.parts[P].meshes_with]
+                                                            if self.spec.parts[P].meshes_with else [])))
+        obs = self._observe(labels, hints={P: T_tcp @ G.invert(T_P_tcp)}, n=n or self.cfg.observe_n)
+        if R in obs:
+            T_b_ref = self._fuse(R, self._ref_pose(R, obs[R].T_base_part, R in self.mounted))
+            seen[R] = T_b_ref
+        for k in labels[2:]:
+            if k in obs:
+                seen[k] = self._fuse(k, self._ref_pose(k, obs[k].T_base_part, k in self.mounted))
+        if P in obs:
+            T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, obs[P].T_base_part))
+        g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)
+        return T_b_ref, T_P_tcp, g

@@ -1,0 +1,133 @@
+"""Grasp planning: the learned grasp (T_target_tcp of the skill) made executable for the UR5's gripper.
+
+    >>> plan = plan_grasp(proc, T_base_part, T_base_goal_part, mounted={"gear0": T_goal_gear0}, robot=robot)
+    >>> plan.T_part_tcp, plan.open_width_m, plan.yaw_changed_rad
+
+The learned grasp gives where the person held the part. Three things are adjusted, each for a
+physical reason, using only the CAD models and the observed poses:
+
+* approach: exactly along the part's assembly axis from above (TCP +Z = −Z of the part), as the
+  paper's robot grasps;
+* height: the 2F-140's pads reach ``fingertip_below_tcp_m`` (15 mm) below the TCP, so the TCP is
+  raised until the fingertips stay 2 mm above the part's bottom face (they would hit the table) and
+  kept below the top;
+* finger line: a parallel gripper's fingers stick out beside the part. The learned finger line is
+  turned about the part axis (5° steps, the smallest turn first) until neither finger overlaps a part
+  already mounted next to the goal (a gear's pads must not come down on the gear it meshes with),
+  and both the pick and the goal TCP poses have an IK solution.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import trimesh
+
+from pipeline import geometry as G
+from pipeline.product import CAD_DIR
+
+TIP_CLEARANCE_M = 0.002  # fingertips above the part's bottom face
+PAD_MARGIN_M = 0.003  # free space kept between a pad and a neighbouring part, sideways
+PAD_MARGIN_Z_M = 0.001  # and along the axis (the fingertips stop TIP_CLEARANCE_M above the seat's face)
+OPEN_MARGIN_M = 0.010  # pre-grasp opening beyond the part's width, per side (the part may be ~2 mm off)
+RELEASE_MARGIN_M = 0.004  # opening to release it at the goal, per side (next to mounted neighbours)
+YAW_STEP_RAD = math.radians(5.0)  # gaps beside a mating gear are only ~15° wide for the fingers
+
+
+@dataclass(frozen=True)
+class PartShape:
+    radius_m: float  # footprint radius about the part's Z axis
+    height_m: float
+
+
+@lru_cache(maxsize=16)
+def part_shape(name: str) -> PartShape:
+    """From the CAD visual mesh (the robot knows the CAD models, as the tracker does)."""
+    v = part_vertices(name)
+    return PartShape(float(np.max(np.linalg.norm(v[:, :2], axis=1))), float(v[:, 2].max()))
+
+
+@lru_cache(maxsize=16)
+def part_vertices(name: str) -> np.ndarray:
+    """Vertices (n, 3) of the part's CAD visual mesh, in the part frame."""
+    return np.asarray(trimesh.load_mesh(CAD_DIR / f"{name}.obj").vertices)
+
+
+@dataclass
+class GraspPlan:
+    T_part_tcp: np.ndarray  # (4, 4) TCP in the part frame
+    open_width_m: float
+    width_m: float  # expected finger gap when closed on the part
+    release_width_m: float  # finger gap to let go at the goal
+    yaw_changed_rad: float  # finger line turned from the learned one by this much
+    reason: str = ""  # why no plan ("" if fine)
+
+
+def _down_grasp(T_part_tcp: np.ndarray, z_tcp: float, yaw: float) -> np.ndarray:
+    """TCP at (x, y, z_tcp) in the part frame, approach −Z_part, fingers (Y_tcp) at angle ``yaw`` in the part's XY."""
+    y = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    R = np.column_stack([np.cross(y, z), y, z])
+    return G.make_T(R, [T_part_tcp[0, 3], T_part_tcp[1, 3], z_tcp])
+
+
+# A finger seen from the approach direction: its pad (6 mm) and the finger behind it (12 mm) stick out
+# from the part's side by 18 mm and are 30 mm wide (assets/robots/ur5_2f140.urdf: finger box 30 × 12 mm
+# behind the 22 × 6 mm pad); it reaches from the fingertip up to the gripper body.
+FINGER_OUT_M = 0.018
+FINGER_HALF_WIDTH_M = 0.015
+
+
+def _fingers_clear(T_part_tcp, width_m, robot_spec, mounted: dict[str, np.ndarray]) -> bool:
+    """Neither finger (a rectangle in the TCP's XY, from the fingertip up) overlaps a mounted neighbour
+    (given as T_part_neighbour at the goal, a cylinder of its CAD radius and height)."""
+    T_tcp_part = G.invert(T_part_tcp)
+    z_tip = -robot_spec.fingertip_below_tcp_m  # in the part frame: z_tcp − tip (the TCP's +Z is −Z_part)
+    for name, T_pn in mounted.items():
+        shape = part_shape(name)
+        z0, z1 = T_pn[2, 3], T_pn[2, 3] + shape.height_m
+        if z1 + PAD_MARGIN_Z_M <= T_part_tcp[2, 3] + z_tip:  # entirely below the fingertips
+            continue
+        c = (T_tcp_part @ np.array([*T_pn[:2, 3], 0.5 * (z0 + z1), 1.0]))[:2]  # neighbour axis, TCP frame
+        for side in (-1.0, 1.0):
+            y0, y1 = sorted((side * 0.5 * width_m, side * (0.5 * width_m + FINGER_OUT_M)))
+            dx = max(abs(c[0]) - FINGER_HALF_WIDTH_M, 0.0)
+            dy = max(y0 - c[1], 0.0, c[1] - y1)
+            if math.hypot(dx, dy) < shape.radius_m + PAD_MARGIN_M:
+                return False
+    return True
+
+
+def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndarray, T_base_goal: np.ndarray,
+               mounted: dict[str, np.ndarray], robot) -> GraspPlan:
+    """Executable grasp for ``target`` now at ``T_base_part``, to be put at ``T_base_goal``.
+
+    ``mounted``: parts already assembled near the goal, as T_goal_part (their pose in the target's
+    goal frame, from CAD and observation)."""
+    shape = part_shape(target)
+    spec = robot.spec
+    width = 2.0 * shape.radius_m
+    T = np.asarray(T_part_tcp_learned, float)
+    z_lo = spec.fingertip_below_tcp_m + TIP_CLEARANCE_M
+    z_tcp = float(np.clip(T[2, 3], z_lo, max(z_lo, shape.height_m - 0.003)))
+    y_l = T[:3, 1]
+    yaw0 = math.atan2(y_l[1], y_l[0]) if np.linalg.norm(y_l[:2]) > 1e-6 else 0.0
+    steps = [0] + [s * k for k in range(1, int(round(math.pi / YAW_STEP_RAD / 2)) + 1) for s in (1, -1)]
+    for k in steps:
+        yaw = yaw0 + k * YAW_STEP_RAD
+        T_pt = _down_grasp(T, z_tcp, yaw)
+        # clear both closed on the part and opened to release it at the goal
+        if not (_fingers_clear(T_pt, width, spec, mounted)
+                and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):
+            continue
+        if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
+            # the gripper is symmetric: the same grasp turned by π about the approach axis
+            T_pt = T_pt @ G.make_T(G.rot_z(math.pi), np.zeros(3))
+            if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
+                continue
+        return GraspPlan(T_pt, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, k * YAW_STEP_RAD)
+    return GraspPlan(T, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, 0.0,
+                     reason="no collision-free reachable grasp")

@@ -1,0 +1,231 @@
+"""F/T-guided compliant insertion: how a position-controlled arm puts a part into a 0.2–0.3 mm fit.
+
+    >>> res = insert(servo, monitor, T_base_seat_tcp, axis_base, p_axis_tcp, InsertConfig(), yaw_search_rad=π/20)
+    >>> res.status, res.depth_left_m, res.peak_force_n
+
+Perception is ~1 mm accurate and the fits have 0.2–0.3 mm of radial clearance, so descending along a
+planned line would jam or land on the rim. Instead, from the pre-insert pose above the seat, every
+control period (an admittance law on the tared wrist force, in the base frame):
+
+* axial: descend at ``free_speed_m_s`` while not in contact; in contact, regulate the axial contact
+  force to ``push_n`` (well below the 10 N collision threshold): v = k_axial · (push − f_axial);
+* lateral: move along the measured lateral contact force, v = k_lateral · f_lateral, so the 45°
+  lead-in chamfers (assets/cad, 1 mm) pull the part onto the axis; at most ``max_offset_m`` off;
+* slow (2 mm/s) near every height where a contact is expected (the reference's top, a mating gear's
+  teeth) and near the seat, faster in free space and while sliding without resistance;
+* lateral admittance gain high around the first contact (the chamfers), low inside the bore (a stiff
+  loop chatters against the bore: measured 10-20 N oscillations); the descent pauses while the lateral
+  force exceeds ``lateral_hold_n``;
+* stuck (in contact, no axial progress for ``stuck_s``): if the part is within ``bottom_tol_m`` of the
+  expected seat it has bottomed out (the seat estimate is that far off) — done; otherwise search:
+  a gear whose teeth land on its mate's teeth turns slowly about its axis by up to half a tooth pitch
+  each way until it drops; any part then tries a small lateral spiral; a part that is still stuck but
+  already engaged (its bore on the shaft) is let go (``released_engaged``) and gravity finishes;
+* seated when the measured TCP is within ``seat_tol_m`` of the seat along the axis.
+
+The collision check stays on throughout with the same 10 N threshold; insertion contact forces are
+regulated to ``push_n`` = 3 N (2 N while searching), so no separate contact budget is needed; contact
+impacts stay below ~6 N at the 2 mm/s approach speed near contact (measured; 5 mm/s gave 8.7 N).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import geometry as G
+from pipeline.reproduction.motion import COLLISION, OK, Servo
+from pipeline.reproduction.safety import ForceMonitor
+
+
+@dataclass
+class InsertConfig:
+    free_speed_m_s: float = 0.015  # above the expected first contact
+    slow_speed_m_s: float = 0.002  # within slow_zone_m of the expected first contact and of the seat: a
+    # stiff position-controlled arm meeting a rigid part at 5 mm/s gives an 8.7 N impact spike (measured)
+    inside_speed_m_s: float = 0.008  # in between, when no contact force is felt (sliding down the bore)
+    slow_zone_m: float = 0.003
+    touch_n: float = 1.5  # axial force that counts as contact
+    push_n: float = 3.0  # regulated axial contact force
+    search_push_n: float = 2.0  # … while searching (turning a gear tooth-on-tooth, spiralling)
+    k_axial_m_s_n: float = 0.002  # admittance gains
+    k_lateral_m_s_n: float = 0.004
+    k_lateral_inside_m_s_n: float = 0.001
+    max_lateral_speed_m_s: float = 0.008
+    lateral_hold_n: float = 3.0  # lateral contact force above which the descent pauses (backs off above 2×)
+    max_offset_m: float = 0.003
+    force_filter: float = 0.3  # first-order low-pass weight of each new reading
+    seat_tol_m: float = 0.0008
+    bottom_tol_m: float = 0.0025
+    stuck_s: float = 0.6
+    stuck_progress_m: float = 0.0002
+    yaw_speed_rad_s: float = 0.12
+    spiral_radius_m: float = 0.0015
+    spiral_s: float = 4.0
+    timeout_s: float = 20.0
+    press_s: float = 0.3  # hold the push this long once seated
+
+
+@dataclass
+class InsertResult:
+    status: str  # seated, bottomed, released_engaged, stuck, collision, ik_failed, timeout
+    depth_left_m: float  # measured TCP height above the expected seat at the end
+    peak_force_n: float
+    duration_s: float
+    yaw_searched_rad: float = 0.0
+    lateral_offset_m: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("seated", "bottomed", "released_engaged")
+
+
+def _pose(T_seat: np.ndarray, axis: np.ndarray, p_axis: np.ndarray, h: float, offset: np.ndarray,
+          yaw: float) -> np.ndarray:
+    """The seat pose raised by ``h`` along ``axis``, shifted by ``offset`` and turned by ``yaw`` about
+    the part's axis (the line through ``p_axis`` (3,) along ``axis``)."""
+    T = G.rotate_about_axis(T_seat, axis, yaw, p_axis) if yaw != 0.0 else T_seat.copy()
+    T[:3, 3] += h * axis + offset
+    return T
+
+
+def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axis_base: np.ndarray,
+           p_axis_base: np.ndarray, cfg: InsertConfig | None = None,
+           yaw_search_rad: float | None = None, contact_height_m: float = 0.0,
+           more_contacts_m: tuple[float, ...] = (), release_engaged_m: float | None = None,
+           release_below_m: float | None = None) -> InsertResult:
+    """Insert from the current commanded pose (above the seat on its axis) down to ``T_base_seat_tcp``.
+
+    ``axis_base`` (3,): the reference's assembly axis (unit, base frame); ``p_axis_base`` (3,): a point on
+    the part's axis at the seat; ``yaw_search_rad``: half-width of the tooth-phase search (None: none);
+    ``contact_height_m``: where along the axis (above the seat) the first contact is expected: the
+    descent is slow from ``slow_zone_m`` above it; ``more_contacts_m``: further heights where it may meet
+    something (a mating gear's teeth), slow there too. ``release_engaged_m``: if the search is exhausted
+    while the part is at least this deep below the first contact (its bore or shank is on the shaft or in
+    the hole), end with ``released_engaged``: the caller opens the gripper and gravity finishes the fit
+    (an aligned part drops in and seats, tests/assets/test_cad.py), instead of giving up.
+    ``release_below_m``: end with ``released_engaged`` as soon as the part is this low above the seat
+    (gears: engaged on their shaft and past every tooth contact; gravity slides them the rest of the way)."""
+    cfg = cfg or InsertConfig()
+    robot = servo.robot
+    dt = robot.dt
+    a = np.asarray(axis_base, float) / np.linalg.norm(axis_base)
+    T_seat = np.asarray(T_base_seat_tcp, float)
+    h = float((servo.T_cmd[:3, 3] - T_seat[:3, 3]) @ a)
+    offset = servo.T_cmd[:3, 3] - T_seat[:3, 3] - h * a
+    yaw, f_filt = 0.0, np.zeros(3)
+    contact = False
+    best_h, best_t = math.inf, 0.0
+    search: list[tuple[str, float]] = []  # remaining search moves
+    searched = 0.0
+    spiral_t = None
+    peak = 0.0
+    n_max = int(cfg.timeout_s / dt)
+    status = "timeout"
+    for k in range(n_max):
+        t = k * dt
+        f_filt = (1 - cfg.force_filter) * f_filt + cfg.force_filter * monitor.force_base()
+        f_ax = float(f_filt @ a)  # the environment pushing the tool back up the axis (> 0 in contact)
+        f_lat = f_filt - f_ax * a  # a chamfer pushes the part towards the axis: comply along it
+        peak = max(peak, monitor.last_delta_n)
+        h_meas = float((servo.T_measured()[:3, 3] - T_seat[:3, 3]) @ a)
+        if h_meas <= cfg.seat_tol_m:
+            status = "seated"
+            break
+        if release_below_m is not None and h_meas < release_below_m:
+            status = "released_engaged"
+            break
+        contact = contact or f_ax > cfg.touch_n
+        if h_meas <= cfg.bottom_tol_m and np.linalg.norm(f_filt) > 2 * cfg.push_n:
+            status = "bottomed"  # hit the bottom hard, within the seat estimate's error: done, do not push on
+            break
+        # progress watch (stuck: in contact and no axial progress)
+        if h_meas < best_h - cfg.stuck_progress_m:
+            best_h, best_t = h_meas, t
+        stuck = (contact and f_ax > 0.5 * cfg.search_push_n and t - best_t > cfg.stuck_s and not search
+                 and spiral_t is None)
+        if stuck:
+            if h_meas <= cfg.bottom_tol_m:
+                status = "bottomed"
+                break
+            if yaw_search_rad and searched == 0.0:
+                search = [("yaw", yaw_search_rad), ("yaw", -yaw_search_rad), ("yaw", 0.0)]
+                searched = yaw_search_rad
+            elif spiral_t is None and searched >= 0.0:
+                spiral_t, searched = t, -1.0  # searched < 0: spiral used
+            elif release_engaged_m is not None and h_meas < contact_height_m - release_engaged_m:
+                status = "released_engaged"
+                break
+            else:
+                status = "stuck"
+                break
+            best_t = t
+        # axial admittance
+        n_lat = float(np.linalg.norm(f_lat))
+        near = any(abs(h - z) < cfg.slow_zone_m for z in (contact_height_m, *more_contacts_m))
+        if near or h < cfg.slow_zone_m or max(f_ax, n_lat) > cfg.touch_n:
+            speed = cfg.slow_speed_m_s
+        else:
+            speed = cfg.free_speed_m_s if h > contact_height_m else cfg.inside_speed_m_s
+        push = cfg.search_push_n if (search or spiral_t is not None) else cfg.push_n
+        if f_ax < cfg.touch_n:
+            v_ax = -speed
+        else:
+            v_ax = float(np.clip(-cfg.k_axial_m_s_n * (push - f_ax), -speed, speed))
+        # A part pinched sideways (held off the bore's axis, tilting in the fingers) is not pushed deeper
+        # until the lateral admittance has relieved it, and backs off if it grows.
+        if n_lat > cfg.lateral_hold_n:
+            v_ax = max(v_ax, 0.0) if n_lat < 2 * cfg.lateral_hold_n else cfg.slow_speed_m_s
+        h = max(h + v_ax * dt, -0.001)  # never command more than 1 mm below the seat
+        # lateral admittance
+        # Full lateral admittance where the chamfers guide (around the first contact); inside the bore the
+        # bore guides the part and a stiff loop only chatters against it (measured: growing 10-20 N
+        # oscillations with a seated gear), so there it only slowly relieves what is left.
+        k_lat = cfg.k_lateral_m_s_n if h > contact_height_m - cfg.slow_zone_m else cfg.k_lateral_inside_m_s_n
+        v_lat = k_lat * f_lat
+        nv = np.linalg.norm(v_lat)
+        if nv > cfg.max_lateral_speed_m_s:
+            v_lat *= cfg.max_lateral_speed_m_s / nv
+        offset = offset + v_lat * dt
+        no = np.linalg.norm(offset)
+        if no > cfg.max_offset_m:
+            offset *= cfg.max_offset_m / no
+        spiral = np.zeros(3)
+        if spiral_t is not None:  # Archimedean spiral (3 turns) about the compliant offset, in the plane ⟂ a
+            s = (t - spiral_t) / cfg.spiral_s
+            if s >= 1.0:
+                spiral_t, best_t = None, t
+            else:
+                e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+                e1 /= np.linalg.norm(e1)
+                e2 = np.cross(a, e1)
+                ang = 6 * math.pi * s
+                spiral = cfg.spiral_radius_m * s * (math.cos(ang) * e1 + math.sin(ang) * e2)
+        if search:  # turn towards the next yaw of the tooth-phase search at a slow rate
+            kind, target = search[0]
+            step = cfg.yaw_speed_rad_s * dt
+            if n_lat > 2 * cfg.lateral_hold_n:  # the teeth bind against the mate's: give up this direction
+                target = yaw
+            yaw = target if abs(target - yaw) <= step else yaw + math.copysign(step, target - yaw)
+            if yaw == target:
+                search.pop(0)
+                best_t = t
+        st = servo.tick(_pose(T_seat, a, p_axis_base, h, offset + spiral, yaw))
+        if st == COLLISION:
+            status = COLLISION
+            break
+        if st != OK:
+            status = st
+            break
+    if status in ("seated", "bottomed"):  # press home briefly
+        for _ in range(int(cfg.press_s / dt)):
+            f_ax = float(monitor.force_base() @ a)
+            h = max(h - float(np.clip(cfg.k_axial_m_s_n * (cfg.push_n - f_ax), -0.003, 0.003)) * dt, -0.001)
+            if servo.tick(_pose(T_seat, a, p_axis_base, h, offset, yaw)) == COLLISION:
+                status = COLLISION
+                break
+    h_meas = float((servo.T_measured()[:3, 3] - T_seat[:3, 3]) @ a)
+    return InsertResult(status, h_meas, peak, servo.robot.dt * (k + 1), abs(searched) if searched > 0 else 0.0,
+                        float(np.linalg.norm(offset)))

@@ -1,0 +1,132 @@
+"""What the robot knows about the parts: camera observations in the robot base frame.
+
+    >>> obs = CameraObserver(cell, camera_info, Perception(camera_info))
+    >>> seen = obs.observe(["gear1", "shaft1"], hints={"gear1": T_base_gear1_predicted})
+    >>> seen["shaft1"].T_base_part          # (4, 4), from the camera only
+
+The controller only ever sees parts through an :class:`Observer`. :class:`CameraObserver` is the real
+one: it renders the cell's RGB-D camera and runs the perception stage (detector + CAD tracker,
+``pipeline.representation.perception``), then maps camera-frame poses to the base frame with the
+calibrated T_base_cam of camera.json (the first factor of Eq. 21). Simulator ground truth is never read
+here; test doubles with ground truth live in tests/ only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from pipeline import geometry as G
+
+
+@dataclass
+class Observation:
+    """One part's estimated pose. ``T_base_part`` (4, 4): part frame in the robot base frame."""
+
+    label: str
+    T_base_part: np.ndarray
+    quality: float = 1.0
+
+
+class Observer(Protocol):
+    def observe(self, labels: Sequence[str], hints: dict[str, np.ndarray] | None = None) -> dict[str, Observation]:
+        """Pose estimates of the parts in ``labels`` that are found now (missing ones are left out).
+
+        ``hints[label]`` (4, 4) T_base_part: a prior (e.g. the in-gripper pose predicted from the
+        forward kinematics and the grasp) that the estimator may start from instead of detecting."""
+        ...
+
+
+class CameraObserver:
+    """Renders the cell's camera and estimates part poses with the perception stage."""
+
+    def __init__(self, cell, camera, perception, min_quality: float = 0.0):
+        self.cell = cell
+        self.camera = camera  # pipeline.io.recording.CameraInfo (T_base_cam from calibration)
+        self.perception = perception
+        self.min_quality = float(min_quality)
+        self.T_base_cam = np.asarray(camera.T_base_cam, float)
+        self.frames = 0
+
+    def observe(self, labels: Sequence[str], hints: dict[str, np.ndarray] | None = None) -> dict[str, Observation]:
+        frame = self.cell.render()
+        self.frames += 1
+        T_cam_base = G.invert(self.T_base_cam)
+        hints_cam = {k: T_cam_base @ v for k, v in (hints or {}).items()}
+        found = self.perception.observe(frame.rgb, frame.depth_m, list(labels), hints=hints_cam or None)
+        out = {}
+        for label in labels:
+            po = found.get(label)
+            if po is None or not np.all(np.isfinite(po.T_cam_part)) or float(po.quality) < self.min_quality:
+                continue
+            out[label] = Observation(label, self.T_base_cam @ np.asarray(po.T_cam_part, float), float(po.quality))
+        return out
+
+
+# ---------------------------------------------------------------------------- priors and fusion
+def snap_upright(T_base_part: np.ndarray, up_base: np.ndarray, max_tilt_rad: float = math.radians(3.0)) -> np.ndarray:
+    """A part resting on the table (or standing in the plate) is upright: a tilt of its +Z from ``up_base``
+    below ``max_tilt_rad`` is estimation noise and is removed (yaw and position kept)."""
+    T = np.asarray(T_base_part, float).copy()
+    z = T[:3, 2]
+    up = np.asarray(up_base, float) / np.linalg.norm(up_base)
+    tilt = math.acos(float(np.clip(z @ up, -1.0, 1.0)))
+    if tilt > max_tilt_rad or tilt < 1e-12:
+        return T
+    axis = np.cross(z, up)
+    T[:3, :3] = G.axis_angle_to_R(axis / np.linalg.norm(axis), tilt) @ T[:3, :3]
+    return T
+
+
+def snap_axis(T_tcp_part: np.ndarray, axis_tcp: np.ndarray, max_tilt_rad: float = math.radians(3.0)) -> np.ndarray:
+    """In the gripper: the part's +Z is held along ``axis_tcp`` by the parallel pads (it was grasped
+    upright along its axis); a smaller estimated tilt is noise and is removed."""
+    return snap_upright(T_tcp_part, axis_tcp, max_tilt_rad)
+
+
+def mean_pose(Ts: Sequence[np.ndarray]) -> np.ndarray:
+    """Average of a few nearby poses: mean position, chordal mean rotation (projected back onto SO(3))."""
+    Ts = np.asarray(Ts, float).reshape(-1, 4, 4)
+    U, _, Vt = np.linalg.svd(Ts[:, :3, :3].sum(axis=0))
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return G.make_T(R, Ts[:, :3, 3].mean(axis=0))
+
+
+def observe_averaged(observer: Observer, labels: Sequence[str], n: int = 1, step=None,
+                     hints: dict[str, np.ndarray] | None = None) -> dict[str, Observation]:
+    """``n`` observations (``step()`` between them, e.g. a few control periods) fused by :func:`mean_pose`."""
+    acc: dict[str, list[Observation]] = {}
+    for i in range(max(1, n)):
+        if i and step is not None:
+            step()
+        for k, o in observer.observe(labels, hints).items():
+            acc.setdefault(k, []).append(o)
+    return {k: Observation(k, mean_pose([o.T_base_part for o in v]), float(np.mean([o.quality for o in v])))
+            for k, v in acc.items()}
+
+
+class PoseAverager:
+    """Running mean of repeated estimates of one rigid pose (a part at rest, a part held in the hand): each
+    new estimate is fused with all since the last reset; one further than ``reset_m`` / ``reset_rad`` from
+    the mean starts a new average (the part has moved: a slip, a person's hand)."""
+
+    def __init__(self, reset_m: float = 0.004, reset_rad: float = math.radians(4.0)):
+        self.reset_m, self.reset_rad = reset_m, reset_rad
+        self.poses: list[np.ndarray] = []
+
+    def add(self, T: np.ndarray) -> np.ndarray:
+        T = np.asarray(T, float)
+        if self.poses:
+            M = mean_pose(self.poses)
+            if np.linalg.norm(T[:3, 3] - M[:3, 3]) > self.reset_m or \
+                    G.rotation_distance(T[:3, :3], M[:3, :3]) > self.reset_rad:
+                self.poses = []
+        self.poses.append(T)
+        return mean_pose(self.poses)

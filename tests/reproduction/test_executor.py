@@ -1,0 +1,111 @@
+"""Reproduction on the simulated UR5 with a test-only ground-truth observer (noise added): grasp + lift,
+a shaft inserted into its 0.2 mm hole from ~1 mm-accurate observations, and the 10 N collision reaction
+on an obstacle placed on the planned path."""
+
+import math
+
+import numpy as np
+import pybullet as p
+import pytest
+from gt_helpers import GroundTruthObserver, synthetic_skill
+
+from pipeline import geometry as G
+from pipeline.reproduction.executor import ExecConfig, Executor
+from pipeline.reproduction.safety import external_force
+from pipeline.reproduction.scenarios import allow_sleep
+from pipeline.scoring import score_procedure
+from pipeline.sim.camera import CameraConfig
+from pipeline.sim.cell import Cell, CellConfig
+from pipeline.sim.robot import RobotConfig
+
+T_PLATE = G.make_T(G.rot_z(0.2), [0.52, 0.0, 0.0003])
+T_SHAFT = G.make_T(G.rot_z(1.0), [0.40, 0.25, 0.0003])
+
+
+@pytest.fixture
+def cell():
+    c = Cell(CellConfig(robot=RobotConfig(control_hz=120.0),
+                        camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)))
+    c.add_part("baseplate", T_PLATE, fixed=True)
+    allow_sleep(c, c.add_part("shaft1", T_SHAFT))
+    c.step(60)
+    yield c
+    c.close()
+
+
+def _executor(cell, sigma_m=0.0, sigma_deg=0.0, seed=0, bias=None):
+    obs = GroundTruthObserver(cell, sigma_m, math.radians(sigma_deg), seed=seed, bias=bias)
+    return Executor(cell, obs, synthetic_skill(["shaft1"]), ExecConfig())
+
+
+def test_grasp_and_lift(cell):
+    ex = _executor(cell, sigma_m=0.0005, sigma_deg=0.5)
+    proc = ex.skill.procedures[0]
+    seen = {k: o.T_base_part for k, o in ex.observer.observe(["shaft1", "baseplate"]).items()}
+    ex.current = 0
+    plan = ex.pick(proc, seen, proc.goal_pose)
+    assert plan.width_m == pytest.approx(0.012, abs=5e-4)
+    T_part = cell.T_world("shaft1")
+    assert T_part[2, 3] > 0.09  # lifted ~10 cm
+    T_tcp_part = G.invert(cell.robot.T_world_tcp()) @ T_part
+    assert np.linalg.norm(T_tcp_part[:2, 3]) < 1.5e-3  # held centred between the pads (grasp from ~0.9 mm estimates)
+    assert G.axis_tilt(T_part[:3, :3], np.eye(3)) < math.radians(2.0)  # still upright
+    assert cell.robot.finger_gap_m() == pytest.approx(plan.width_m, abs=1e-3)
+
+
+@pytest.mark.parametrize("seed", [1])
+def test_shaft_is_inserted_into_its_hole_from_1mm_observations(cell, seed):
+    # ~1 mm error per observation (0.6 mm per axis, 1° per axis) and a 1 mm bias on every part: the
+    # compliant insertion with the 1 mm lead-in chamfers must still seat the shaft in its 0.2 mm hole.
+    ex = _executor(cell, sigma_m=0.0006, sigma_deg=1.0, seed=seed, bias=[0.001, 0.0, 0.0])
+    out = ex.run_procedure(0)
+    cell.step_seconds(1.0)
+    score = score_procedure(cell, "shaft1", "baseplate")
+    assert out.status == "released" and out.insert_status in ("seated", "bottomed"), out
+    assert score.success, score
+    assert not out.collision and out.peak_force_n < 10.0  # insertion forces stay below the collision threshold
+
+
+class _ObstacleOnThePath:
+    """When the transport starts (part in hand), a fixed column appears halfway between the part and its goal."""
+
+    def __init__(self, cell):
+        self.cell, self.placed = cell, None
+
+    def at(self, phase, ex):
+        if phase != "transport" or self.placed is not None:
+            return
+        goal_xy = (T_PLATE @ ex.skill.procedures[0].goal_pose)[:2, 3]
+        mid = 0.5 * (goal_xy + self.cell.T_world("shaft1")[:2, 3])
+        c = self.cell.client
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.03, 0.03, 0.2], physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.03, 0.03, 0.2], physicsClientId=c)
+        self.placed = p.createMultiBody(0, col, vis, [mid[0], mid[1], 0.2], physicsClientId=c)
+
+
+def test_obstacle_on_the_planned_path_triggers_the_10N_reaction(cell):
+    ex = _executor(cell)
+    ex.events = _ObstacleOnThePath(cell)
+    out = ex.run_procedure(0)
+    assert ex.events.placed is not None
+    assert out.collision and out.status == "failed" and "collision" in out.reason
+    assert ex.monitor.tripped == "transport"
+    assert ex.monitor.trace.peak() > 10.0
+    assert "opened gripper" in out.reaction
+    assert cell.robot.finger_gap_m() > 0.05  # the gripper opened
+    f_fast = external_force(cell.robot)
+    np.testing.assert_allclose(f_fast, cell.robot.ft_reading()[0], atol=1e-9)  # the fast reading is the robot's
+
+
+@pytest.mark.slow
+def test_shaft_insertion_with_the_cad_tracker_in_the_loop(tmp_path):
+    # Perception in the loop: the real CAD tracker on rendered RGB-D (boxes from the segmentation mask,
+    # as the trained detector is not required here).
+    from gt_helpers import tracker_observer_factory
+
+    from pipeline.reproduction.batch import run_case
+
+    res = run_case(synthetic_skill(["shaft1"]), 11, "general", ExecConfig(), tracker_observer_factory,
+                   progress=False)
+    (rec,) = res.procedures
+    assert rec.success, rec

@@ -1,0 +1,52 @@
+"""Grasp planning: the learned grasp adjusted for the 2F-140 (fingertip height, finger clearance)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline import geometry as G
+from pipeline.product import load_assembly
+from pipeline.reproduction.grasp import FINGER_OUT_M, part_shape, plan_grasp
+from pipeline.sim.camera import CameraConfig
+from pipeline.sim.cell import Cell, CellConfig
+
+SPEC = load_assembly()
+
+
+@pytest.fixture(scope="module")
+def robot():
+    c = Cell(CellConfig(camera=CameraConfig(width=32, height=24, fx=30, fy=30, renderer="tiny", depth_noise=False)))
+    yield c.robot
+    c.close()
+
+
+def _learned(yaw: float, z: float) -> np.ndarray:
+    y = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    zt = np.array([0.0, 0.0, -1.0])
+    return G.make_T(np.column_stack([np.cross(y, zt), y, zt]), [0.0, 0.0, z])
+
+
+def test_fingertips_are_raised_above_the_table_and_the_approach_is_along_the_axis(robot):
+    T_b_part = G.make_T(G.rot_z(0.5), [0.45, 0.2, 0.0])
+    plan = plan_grasp("gear1", _learned(0.3, 0.005), T_b_part, G.make_T(np.eye(3), [0.5, 0.0, 0.012]), {}, robot)
+    assert not plan.reason
+    tip = plan.T_part_tcp[2, 3] - robot.spec.fingertip_below_tcp_m
+    assert tip >= 0.0019  # fingertips 2 mm above the part's bottom face (the table)
+    np.testing.assert_allclose(plan.T_part_tcp[:3, 2], [0, 0, -1], atol=1e-12)
+    assert plan.yaw_changed_rad == 0.0  # nothing near: the learned finger line is kept
+    assert plan.width_m == pytest.approx(2 * part_shape("gear1").radius_m)
+
+
+def test_fingers_are_turned_away_from_the_mating_gear(robot):
+    # gear1 goes next to gear0 (50 mm away): fingers along the line of centres would land on gear0.
+    T_goal_gear0 = G.invert(SPEC.T_base_part_mounted("gear1")) @ SPEC.T_base_part_mounted("gear0")
+    towards = math.atan2(T_goal_gear0[1, 3], T_goal_gear0[0, 3])
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.012])
+    plan = plan_grasp("gear1", _learned(towards, 0.005), G.make_T(np.eye(3), [0.45, 0.2, 0.0]), T_b_goal,
+                      {"gear0": T_goal_gear0}, robot)
+    assert not plan.reason and plan.yaw_changed_rad != 0.0
+    y = plan.T_part_tcp[:2, 1]
+    # the finger line now passes gear0 with room for the fingers (their outer faces and half-width)
+    d = abs(y[0] * T_goal_gear0[1, 3] - y[1] * T_goal_gear0[0, 3])
+    assert d > part_shape("gear0").radius_m - 0.5 * plan.width_m + FINGER_OUT_M
