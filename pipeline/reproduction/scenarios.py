@@ -27,7 +27,7 @@ from pipeline.sim.camera import CameraConfig
 from pipeline.sim.cell import Cell, CellConfig
 from pipeline.sim.hand import Hand
 from pipeline.sim.robot import RobotConfig
-from pipeline.sim.scene import WORK_AREA_X, WORK_AREA_Y, Layout, part_radius, sample_layout
+from pipeline.sim.scene import WORK_AREA_X, WORK_AREA_Y, Layout, add_distractor, part_radius, sample_layout
 
 SCENARIOS = ("general", "clutter", "interference")
 CONTROL_HZ = 120.0  # the UR5's joint command rate (CB3: 125 Hz); 240 Hz doubled the cost of IK and F/T
@@ -44,16 +44,7 @@ class Case:
 
 
 def _add_distractor(cell: Cell, d) -> int:
-    c = cell.client
-    if d.kind == "box":
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=d.size, physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=d.size, rgbaColor=d.rgba, physicsClientId=c)
-    else:
-        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=d.size[0], height=d.size[1], physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=d.size[0], length=d.size[1], rgbaColor=d.rgba,
-                                  physicsClientId=c)
-    q = G.R_to_quat(d.T_world[:3, :3])
-    return p.createMultiBody(0.1, col, vis, d.T_world[:3, 3].tolist(), [q[1], q[2], q[3], q[0]], physicsClientId=c)
+    return add_distractor(cell.client, d)
 
 
 def allow_sleep(cell: Cell, body: int) -> None:

@@ -33,7 +33,7 @@ from pipeline.report import table
 from pipeline.sim.bullet import get_base_T, load_urdf_at
 from pipeline.sim.camera import CameraConfig, disconnect, render, setup_renderer
 from pipeline.sim.demonstrator import Demonstrator, DemonstratorConfig
-from pipeline.sim.scene import Layout, sample_layout
+from pipeline.sim.scene import Layout, add_distractor, sample_layout
 
 TABLE_RGBA = (0.78, 0.74, 0.68, 1.0)
 
@@ -89,15 +89,7 @@ def build_world(client: int, layout: Layout, cam: CameraConfig) -> dict[str, int
         T = layout.T_world_part[name] @ G.make_T(np.eye(3), [0, 0, 0.0003])
         ids[name] = load_urdf_at(spec.parts[name].urdf, T, client, fixed=(name == "baseplate"))
     for d in layout.distractors:
-        if d.kind == "box":
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=d.size, physicsClientId=client)
-            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=d.size, rgbaColor=d.rgba, physicsClientId=client)
-        else:
-            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=d.size[0], height=d.size[1], physicsClientId=client)
-            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=d.size[0], length=d.size[1], rgbaColor=d.rgba,
-                                      physicsClientId=client)
-        q = G.R_to_quat(d.T_world[:3, :3])
-        p.createMultiBody(0.1, col, vis, d.T_world[:3, 3].tolist(), [q[1], q[2], q[3], q[0]], physicsClientId=client)
+        add_distractor(client, d)
     return ids
 
 

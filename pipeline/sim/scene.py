@@ -96,3 +96,20 @@ def sample_layout(rng: np.random.Generator, kind: str = "general", parts=PART_NA
             distractors.append(Distractor("box" if is_box else "cylinder", size, tuple(rgba),
                                           G.make_T(G.rot_z(rng.uniform(-math.pi, math.pi)), [xy[0], xy[1], h])))
     return Layout(poses, distractors)
+
+
+def add_distractor(client: int, d: Distractor) -> int:
+    """Create a distractor body (0.1 kg box or cylinder) in a PyBullet client; returns its body id."""
+    import pybullet as p
+
+    if d.kind == "box":
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=d.size, physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=d.size, rgbaColor=d.rgba, physicsClientId=client)
+    else:
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=d.size[0], height=d.size[1], physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=d.size[0], length=d.size[1], rgbaColor=d.rgba,
+                                  physicsClientId=client)
+    q = G.R_to_quat(d.T_world[:3, :3])
+    return p.createMultiBody(0.1, col, vis, d.T_world[:3, 3].tolist(), [q[1], q[2], q[3], q[0]],
+                             physicsClientId=client)
+
