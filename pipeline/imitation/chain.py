@@ -31,7 +31,7 @@ from pipeline import geometry as G
 SETTLE_S = 0.3  # rest window read before the lift and after the release
 SMOOTH_S = 0.2
 SNAP_TILT_DEG = 5.0
-COAXIAL_M = 0.004  # O+ this close to a part's axis sits on it (clearances are tenths of a mm, tracking ~1 mm)
+SUPPORT_TOL_M = 0.003  # tracking error allowance when testing whether O+ rests on a part (tracking ~1 mm)
 
 
 class ChainError(ValueError):
@@ -113,45 +113,69 @@ def snap_coaxial(T: np.ndarray) -> tuple[np.ndarray, float]:
     return G.make_T(G.rot_z(yaw), T[:3, 3]), tilt
 
 
+def one_move_per_part(procs: list, merge_gap_s: float = 1.5) -> list:
+    """Each part is moved once in an assembly. A later interval whose O+ was already placed is a disturbance of
+    a mounted part, not a procedure: the part being inserted onto it jostles or hides it (its track relocks),
+    or the hand brushes it. When that part is the O⊥ of the procedure just before and the interval starts
+    within ``merge_gap_s`` of its end, the insertion went on: the interval is merged into that procedure;
+    otherwise it is dropped (measured on the seed-0 demo with the real tracker: gear1's insertion onto shaft1
+    showed as "shaft1 moves" 0.9 s after gear1's interval ended)."""
+    out: list = []
+    for proc in procs:
+        if any(p.target == proc.target for p in out):
+            prev = out[-1]
+            if prev.reference == proc.target and proc.t_start - prev.t_end <= merge_gap_s:
+                out[-1] = dataclasses.replace(prev, i_end=proc.i_end, t_end=proc.t_end)
+            continue
+        out.append(proc)
+    return out
+
+
 def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float,
-                      lateral_m: float = COAXIAL_M) -> list:
+                      bounds: dict[str, np.ndarray] | None = None, tol_m: float = SUPPORT_TOL_M) -> list:
     """O⊥ checked in 3-D (beyond the paper's step 11, which reads pixel energies only).
 
     Pixel positions of stacked parts are ambiguous (a gear 2 cm up a shaft can project onto the baseplate's
-    centre). With the tracked poses: the parts whose +Z axis passes within ``lateral_m`` of O+'s origin at
-    rest after the procedure, and that O+ sits on or above, are its coaxial supports; a support that was
-    itself mounted coaxially on another one earlier (a gear on a shaft) is replaced by that one, since what
-    lands on the gear's sleeve is mounted on the shaft. When no part is coaxial (a shaft in a plate's hole,
-    a gear on the plate's peg) the segmentation's O⊥ stays.
+    centre), and a part lost while being placed has no rest pixel at all. With the tracked poses: O+'s origin
+    (its bottom-face centre) at rest after the procedure lies inside the CAD bounding box (grown by ``tol_m``)
+    of the part it was put onto — a shaft's foot inside the plate's hole, a gear's bottom on a shaft's
+    sleeve. Of several candidates the tightest (smallest box) is the support: a gear's bottom also lies in the
+    plate's box (the peg makes it tall) and in the box of a gear below it on the same shaft. No candidate:
+    the segmentation's O⊥.
+    ``bounds[name]`` (2, 3) is the part's CAD box in its own frame (default: from assets/cad).
     """
     labels = list(labels)
+    bounds = bounds if bounds is not None else cad_bounds()
     s = max(1, int(round(SETTLE_S * fps)))
-    out, coaxial_ref = [], {}
+    out: list = []
     for proc in procs:
-        a, b = int(proc.i_end), min(len(valid), int(proc.i_end) + s)
         jt = labels.index(proc.target)
-        ok_t = valid[a:b, jt]
-        cands = []
-        if ok_t.any():
-            p_t = mean_pose(poses[a:b, jt][ok_t])[:3, 3]
+        later = int(proc.i_end) + np.flatnonzero(valid[int(proc.i_end):, jt])[:s]
+        cands = set()
+        if len(later):
+            p_t = mean_pose(poses[later, jt])[:3, 3]
             for j, name in enumerate(labels):
-                ok = valid[a:b, j]
-                if j == jt or not ok.any():
+                ok = later[valid[later, j]]
+                if j == jt or not len(ok) or name not in bounds:
                     continue
-                T = mean_pose(poses[a:b, j][ok])
-                d = p_t - T[:3, 3]
-                along = float(d @ T[:3, 2])
-                if along > -0.002 and np.linalg.norm(d - along * T[:3, 2]) < lateral_m:
-                    cands.append(name)
-        cands = {coaxial_ref.get(c, c) for c in cands}
-        if len(cands) == 1:
-            ref, coaxial = cands.pop(), True
-        else:  # none, or ambiguous in 3-D too: the segmentation's choice
-            ref, coaxial = proc.reference, proc.reference in cands
-        if coaxial:
-            coaxial_ref[proc.target] = ref
+                x = G.transform_points(G.invert(mean_pose(poses[ok, j])), p_t)
+                lo, hi = bounds[name]
+                if np.all(x >= lo - tol_m) and np.all(x <= hi + tol_m):
+                    cands.add(name)
+        # the tightest support wins: a gear's bottom lies in the shaft's box, the plate's box (with its peg)
+        # and the box of a gear below it on the same shaft; the shaft is the smallest of them
+        ref = min(cands, key=lambda c: float(np.prod(bounds[c][1] - bounds[c][0]))) if cands else proc.reference
         out.append(dataclasses.replace(proc, reference=ref) if ref != proc.reference else proc)
     return out
+
+
+def cad_bounds() -> dict[str, np.ndarray]:
+    """CAD bounding box (2, 3) of every part in its own frame (metres), from the meshes in assets/cad."""
+    import trimesh
+
+    from pipeline.product import load_assembly
+
+    return {n: np.asarray(trimesh.load(p.mesh, force="mesh").bounds, float) for n, p in load_assembly().parts.items()}
 
 
 def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float) -> ChainEntry:
@@ -185,9 +209,10 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     Y = G.T_to_pq(T_ref_cam[None] @ Ts)
     Y = smooth_pq(Y, fps)
 
-    after = slice(b, min(n_frames, b + s))
-    ok_after = valid[after, jt]
-    T_goal_obs = (T_ref_cam @ mean_pose(poses[after, jt][ok_after])) if ok_after.sum() >= 2 else G.pq_to_T(Y[-1])
+    # The goal: O+ at rest just after the release. A part lost while being placed (the hand hides it) is read
+    # where it is seen again, resting where it was put (the first frames it is tracked after the release).
+    later = b + np.flatnonzero(valid[b:, jt])[:s]
+    T_goal_obs = (T_ref_cam @ mean_pose(poses[later, jt])) if len(later) >= 2 else G.pq_to_T(Y[-1])
     T_goal, tilt = snap_coaxial(T_goal_obs)
 
     return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,

@@ -195,3 +195,25 @@ def test_reference_refined_in_3d_for_a_gear_stacked_on_a_gear():
     out = refine_references([Proc("shaft2", "baseplate"), Proc("gear2", "shaft2"), Proc("gear3", "baseplate")],
                             poses, valid, labels, FPS)
     assert [p.reference for p in out] == ["baseplate", "shaft2", "shaft2"]
+
+
+def test_each_part_moves_once_disturbances_merged_or_dropped():
+    import dataclasses
+
+    from pipeline.imitation.chain import one_move_per_part
+
+    @dataclasses.dataclass(frozen=True)
+    class Proc:
+        target: str
+        reference: str
+        i_start: int
+        i_end: int
+        t_start: float
+        t_end: float
+
+    mk = lambda t, r, a, b: Proc(t, r, a, b, a / 30, b / 30)  # noqa: E731
+    out = one_move_per_part([mk("shaft1", "baseplate", 0, 90), mk("gear1", "shaft1", 200, 300),
+                             mk("shaft1", "gear1", 320, 350),  # the insertion jostles the shaft: merged
+                             mk("gear3", "baseplate", 400, 500), mk("shaft1", "gear3", 540, 560)])  # dropped
+    assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 200, 350),
+                                                            ("gear3", 400, 500)]
