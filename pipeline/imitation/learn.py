@@ -35,6 +35,7 @@ from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationErr
 from pipeline.imitation.skill import Skill, SkillProcedure
 from pipeline.io.atomic import atomic_dir, check_output_dir
 from pipeline.io.recording import Recording
+from pipeline.io.representation import Representation
 from pipeline.product import PART_NAMES, load_assembly
 from pipeline.report import table
 
@@ -56,27 +57,12 @@ class LearnConfig:
     grasp_stride: int = 2
 
 
-@dataclass
-class RepresentationArrays:
-    labels: list[str]
-    t: np.ndarray  # (T,)
-    pixels: np.ndarray  # (T, n, 2)
-    poses: np.ndarray  # (T, n, 4, 4)
-    valid: np.ndarray  # (T, n)
-
-
-def load_representation(path: Path) -> RepresentationArrays:
-    """Read representation.npz (DESIGN.md) with the checks ``learn`` needs; UserError otherwise."""
+def load_representation(path: Path) -> Representation:
+    """representation.npz (DESIGN.md) with the checks ``learn`` needs on top of the reader's; UserError otherwise."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            r = RepresentationArrays([str(x) for x in z["labels"]], z["t"].astype(float), z["pixels"].astype(float),
-                                     z["poses"].astype(float), z["valid"].astype(bool))
-    except (OSError, KeyError, ValueError) as e:
-        raise UserError(f"{path} is not a readable representation ({type(e).__name__}: {e})") from None
-    T, n = r.valid.shape
-    if r.pixels.shape != (T, n, 2) or r.poses.shape != (T, n, 4, 4) or len(r.labels) != n or len(r.t) != T:
-        raise UserError(f"{path}: inconsistent shapes (valid {r.valid.shape}, pixels {r.pixels.shape}, "
-                        f"poses {r.poses.shape}, {len(r.labels)} labels, {len(r.t)} times)")
+        r = Representation.load(path)
+    except ValueError as e:  # inconsistent shapes
+        raise UserError(f"{path}: {e}") from None
     unknown = sorted(set(r.labels) - set(PART_NAMES))
     if unknown:
         raise UserError(f"{path}: unknown parts {', '.join(unknown)}")
@@ -84,8 +70,7 @@ def load_representation(path: Path) -> RepresentationArrays:
     if bad.any():
         log.warning("%d valid entries with NaN poses or pixels are treated as lost", int(bad.sum()))
         r.valid &= ~bad
-    seen = r.valid.any(axis=0)
-    if not seen.any():
+    if not r.valid.any():
         raise UserError(f"{path}: no part was tracked in any frame")
     return r
 
@@ -143,11 +128,12 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     if len(rep.t) != len(rec):
         raise UserError(f"{repr_path} has {len(rep.t)} frames but the recording has {len(rec)}")
     fps = float(rec.camera.fps)
+    labels = [str(x) for x in rep.labels]
     try:
-        seg = detect_procedures(rep.pixels, rep.valid, rep.labels, fps, cfg.segmentation)
+        seg = detect_procedures(rep.pixels, rep.valid, labels, fps, cfg.segmentation)
     except SegmentationError as e:
         raise UserError(str(e)) from None
-    procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, rep.labels, fps)
+    procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, labels, fps)
     for p, q in zip(one_move_per_part(seg.procedures), procs):
         if p.reference != q.reference:
             log.info("O⊥ of %s: %s by pixel energy+proximity, %s in 3-D (coaxial)", p.target, p.reference, q.reference)
@@ -157,10 +143,10 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     rows = []
     for k, proc in enumerate(procs):
         try:
-            e = chain_entry(rep.poses, rep.valid, rep.labels, proc, fps)
+            e = chain_entry(rep.poses, rep.valid, labels, proc, fps)
         except ChainError as err:
             raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
-        jt = rep.labels.index(proc.target)
+        jt = labels.index(proc.target)
         w = int(round(cfg.grasp_window_s * fps))
         idx = [i for i in range(max(0, e.i_start - w), min(len(rec), e.i_start + w + 1), cfg.grasp_stride)
                if rep.valid[i, jt]]
