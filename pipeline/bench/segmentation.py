@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
+from pipeline.imitation.chain import one_move_per_part, refine_references
 from pipeline.imitation.segmentation import SegmentationError, detect_procedures
 from pipeline.io.representation import Representation
 from pipeline.product import ROOT, load_assembly
@@ -75,11 +76,14 @@ def _gt(demo: Path) -> list[LabelledInterval]:
 
 
 def _ours(rep: Representation, fps: float) -> list[LabelledInterval]:
+    """What ``learn`` does: Algorithm 1, each part moved once, O⊥ checked in 3-D."""
+    labels = [str(x) for x in rep.labels]
     try:
-        seg = detect_procedures(rep.pixels, rep.valid, list(rep.labels), fps)
+        seg = detect_procedures(rep.pixels, rep.valid, labels, fps)
     except SegmentationError:
         return []
-    return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in seg.procedures]
+    procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, labels, fps)
+    return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in procs]
 
 
 def run(seed: int = 0) -> dict:
