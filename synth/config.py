@@ -10,8 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pipeline.errors import UserError
+from pipeline.representation.detector.classes import CLASSES
 
-CLASS_NAMES = ("baseplate", "shaft1", "shaft2", "gear0", "gear1", "gear2", "gear3", "hand")  # COCO ids 1..8
+# COCO ids 1..8: the detector's classes (one definition for the dataset and the model that learns from it)
+CLASS_NAMES = CLASSES
 
 
 @dataclass
