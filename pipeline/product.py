@@ -20,6 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 CAD_DIR = ROOT / "assets" / "cad"
 PART_NAMES = ("baseplate", "shaft1", "shaft2", "gear0", "gear1", "gear2", "gear3")
+# What the detector finds (COCO ids 1..8 in this order): the seven parts, then the demonstrator's hand.
+DETECTOR_CLASSES: tuple[str, ...] = (*PART_NAMES, "hand")
 
 
 class UnknownPartError(ValueError):

@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pipeline.errors import UserError
-from pipeline.representation.detector.classes import CLASSES
+from pipeline.product import DETECTOR_CLASSES
 
 # COCO ids 1..8: the detector's classes (one definition for the dataset and the model that learns from it)
-CLASS_NAMES = CLASSES
+CLASS_NAMES = DETECTOR_CLASSES
 
 
 @dataclass

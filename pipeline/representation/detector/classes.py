@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from pipeline.product import PART_NAMES, ROOT
+from pipeline.product import DETECTOR_CLASSES, ROOT
 
-CLASSES: tuple[str, ...] = (*PART_NAMES, "hand")
+CLASSES: tuple[str, ...] = DETECTOR_CLASSES
 DEFAULT_WEIGHTS = ROOT / "assets" / "models" / "yolox_nano.pt"
 DEFAULT_INPUT_HW = (480, 640)  # the recordings' native frame size: the parts are small, so no downscaling
 
