@@ -5,8 +5,6 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-import numpy as np
-
 from pipeline.io.atomic import atomic_write_bytes
 
 
@@ -43,16 +41,3 @@ def plot_procedures(skill, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     atomic_write_bytes(Path(path), buf.getvalue())
-
-
-def reproduction_errors(skill) -> np.ndarray:
-    """(n, 2): max position error (m) and max angle error (rad) of each plain DMP against its demo."""
-    from pipeline.geometry import quat_error
-
-    out = []
-    for p in skill.procedures:
-        _, Y = p.plain_dmp().open_loop(p.demo_T)
-        dp = np.linalg.norm(Y[:, :3] - p.demo_Y[:, :3], axis=1).max()
-        da = max(np.linalg.norm(quat_error(a, b)) for a, b in zip(Y[:, 3:], p.demo_Y[:, 3:]))
-        out.append((dp, da))
-    return np.array(out)
