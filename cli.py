@@ -102,10 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default: 2)")
     p.add_argument("--shard", default=None, help="i/n: write only shard i of n (to split one dataset over machines)")
     p.add_argument("--size", default="640x480", help="image size WxH; fx scales with W (default: 640x480)")
+    p.add_argument("--p-assembled", type=float, default=None,
+                   help="probability that an image shows some parts already mounted (default: 0.45)")
+    p.add_argument("--p-held", type=float, default=None,
+                   help="probability that the hand (or the robot) in an image holds a part (default: 0.35 hand, "
+                        "0.4 robot); a higher value gives more parts in hand")
     _force(p)
 
     p = sub.add_parser("train-detector", help="train YOLOX on a synthetic dataset")
-    p.add_argument("dataset", type=Path, help="dataset folder written by `synth`")
+    p.add_argument("dataset", type=Path, nargs="+", help="dataset folder(s) written by `synth` (several are "
+                                                          "concatenated)")
     p.add_argument("--out", type=Path, required=True, help="weights file to write")
     p.add_argument("--model", choices=("nano", "tiny"), default="nano", help="model size (default: nano)")
     p.add_argument("--epochs", type=int, default=30, help="training epochs (default: 30)")
@@ -123,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-images", type=int, default=200, help="at most this many val images per epoch (default: 200)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1; the machine is shared)")
     p.add_argument("--resume", action="store_true", help="continue from WEIGHTS.ckpt (written after every epoch)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="fine-tune: start from these weights with a fresh optimiser and schedule")
     _seed(p)
 
     p = sub.add_parser("demo", help="the main job: record → learn → execute on built-in defaults, one summary")
@@ -164,7 +172,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     train(TrainConfig(dataset=args.dataset, out=args.out, model=args.model, epochs=args.epochs, val=args.val,
                       input_hw=parse_wxh(args.input_size, "--input-size"), crop_hw=parse_wxh(args.crop, "--crop"),
                       batch=args.batch, optimizer=args.optimizer, lr=args.lr, no_aug_epochs=args.no_aug_epochs,
-                      val_images=args.val_images, threads=args.threads, resume=args.resume, seed=args.seed))
+                      val_images=args.val_images, threads=args.threads, resume=args.resume, init=args.init,
+                      seed=args.seed))
     return 0
 
 
@@ -180,8 +189,13 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from synth.generate import generate, print_summary
 
     width, height = parse_size(args.size)
+    emphasis = {}
+    if args.p_assembled is not None:
+        emphasis["p_assembled"] = args.p_assembled
+    if args.p_held is not None:
+        emphasis.update(p_hand_holds=args.p_held, p_robot_holds=args.p_held)
     cfg = SynthConfig(images=args.images, seed=args.seed, width=width, height=height, workers=args.workers,
-                      shard=parse_shard(args.shard))
+                      shard=parse_shard(args.shard), **emphasis)
     print_summary(generate(args.out, cfg, force=args.force))
     return 0
 

@@ -126,10 +126,31 @@ def _from_scipy(q: np.ndarray) -> np.ndarray:
 
 
 def R_to_quat(R: ArrayLike) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) → unit quaternions (..., 4), scalar first, w ≥ 0."""
+    """Rotation matrices (..., 3, 3) → unit quaternions (..., 4), scalar first, w ≥ 0.
+
+    Shepperd's method (1978): of the four expressions 4w², 4x², 4y², 4z² (from the trace and the diagonal),
+    take the largest as the pivot, which keeps the division well conditioned for every rotation. Written out
+    in NumPy because scipy's from_matrix costs ~140 µs per call and the simulator calls this every step.
+    """
     R = np.asarray(R, dtype=float)
-    q = _from_scipy(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()).reshape(R.shape[:-2] + (4,))
-    return np.where(q[..., :1] < 0, -q, q)
+    shape = R.shape[:-2]
+    m = R.reshape(-1, 3, 3)
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    cand = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
+    k = np.argmax(cand, axis=1)
+    # each row: 4·(w, x, y, z)·(pivot component), for pivot w, x, y, z
+    rows = np.stack([
+        np.stack([cand[:, 0], m21 - m12, m02 - m20, m10 - m01], axis=1),
+        np.stack([m21 - m12, cand[:, 1], m01 + m10, m02 + m20], axis=1),
+        np.stack([m02 - m20, m01 + m10, cand[:, 2], m12 + m21], axis=1),
+        np.stack([m10 - m01, m02 + m20, m12 + m21, cand[:, 3]], axis=1),
+    ], axis=1)
+    q = rows[np.arange(len(k)), k]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(q[:, :1] < 0, -q, q)
+    return q.reshape(shape + (4,))
 
 
 def quat_to_R(q: ArrayLike) -> np.ndarray:

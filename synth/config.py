@@ -54,6 +54,10 @@ class SynthConfig:
         i, n = self.shard
         if not (n >= 1 and 0 <= i < n):
             raise UserError(f"--shard must be i/n with 0 <= i < n, got {i}/{n}")
+        for name in ("p_robot", "p_robot_holds", "p_hand", "p_hand_holds", "p_assembled", "p_all_parts",
+                     "p_table_pattern"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UserError(f"{name.replace('_', '-')} must lie in [0, 1], got {getattr(self, name)}")
         if not 0.0 <= self.min_visible_fraction <= 1.0:
             raise UserError(f"min_visible_fraction must lie in [0, 1], got {self.min_visible_fraction}")
 

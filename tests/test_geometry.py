@@ -38,6 +38,19 @@ def test_quaternion_matrix_round_trip_scalar_first():
     assert_allclose(G.R_to_quat(G.rot_z(np.pi / 2)), [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], atol=1e-12)
 
 
+def test_R_to_quat_matches_scipy_including_half_turns():
+    """Shepperd's pivoting: every branch (trace, x, y or z largest), half turns about each axis, w >= 0."""
+    from scipy.spatial.transform import Rotation
+
+    R = np.concatenate([Rotation.random(500, random_state=3).as_matrix(), np.diag([1.0, -1, -1])[None],
+                        np.diag([-1.0, 1, -1])[None], np.diag([-1.0, -1, 1])[None], G.rot_z(np.pi)[None]])
+    q = G.R_to_quat(R)
+    ref = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    same = np.minimum(np.abs(q - ref).max(axis=1), np.abs(q + ref).max(axis=1))  # w = 0: either sign
+    assert same.max() < 1e-12 and (q[:, 0] >= 0).all()
+    assert G.R_to_quat(R.reshape(2, -1, 3, 3)).shape == (2, (len(R)) // 2, 4)
+
+
 def test_quat_mul_matches_matrix_product():
     q1 = G.quat_normalize(RNG.normal(size=(30, 4)))
     q2 = G.quat_normalize(RNG.normal(size=(30, 4)))

@@ -113,18 +113,20 @@ def snap_coaxial(T: np.ndarray) -> tuple[np.ndarray, float]:
     return G.make_T(G.rot_z(yaw), T[:3, 3]), tilt
 
 
-def one_move_per_part(procs: list, merge_gap_s: float = 1.5) -> list:
+def one_move_per_part(procs: list, merge_gap_s: float = 2.0) -> list:
     """Each part is moved once in an assembly. A later interval whose O+ was already placed is a disturbance of
     a mounted part, not a procedure: the part being inserted onto it jostles or hides it (its track relocks),
     or the hand brushes it. When that part is the O⊥ of the procedure just before and the interval starts
     within ``merge_gap_s`` of its end, the insertion went on: the interval is merged into that procedure;
     otherwise it is dropped (measured on the seed-0 demo with the real tracker: gear1's insertion onto shaft1
-    showed as "shaft1 moves" 0.9 s after gear1's interval ended)."""
+    showed as "shaft1 moves" 0.9 s after gear1's interval ended). An interval of the same O+ as the procedure
+    just before, within ``merge_gap_s`` once the disturbance between them is dropped, is that procedure going
+    on (seed 301: gear1, "shaft1 jostled", gear1 again)."""
     out: list = []
     for proc in procs:
         if any(p.target == proc.target for p in out):
             prev = out[-1]
-            if prev.reference == proc.target and proc.t_start - prev.t_end <= merge_gap_s:
+            if proc.target in (prev.reference, prev.target) and proc.t_start - prev.t_end <= merge_gap_s:
                 out[-1] = dataclasses.replace(prev, i_end=proc.i_end, t_end=proc.t_end)
             continue
         out.append(proc)
@@ -154,8 +156,13 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
         cands = set()
         if len(later):
             p_t = mean_pose(poses[later, jt])[:3, 3]
+            # a candidate support is static during this procedure, but O+ landing on it often hides it (a gear
+            # around a shaft): read its pose in the valid frames nearest the end, from the start of the
+            # procedure to a few settle windows after it
+            near = np.arange(max(0, int(proc.i_start) - s), min(len(valid), int(proc.i_end) + 3 * s))
             for j, name in enumerate(labels):
-                ok = later[valid[later, j]]
+                ok = near[valid[near, j]]
+                ok = ok[np.argsort(np.abs(ok - int(proc.i_end)), kind="stable")[:s]]
                 if j == jt or not len(ok) or name not in bounds:
                     continue
                 x = G.transform_points(G.invert(mean_pose(poses[ok, j])), p_t)

@@ -391,6 +391,21 @@ def _choose_reference(
     return ordered[0], tuple(labels[k] for k in ordered)
 
 
+def _fallback_threshold(w_total: np.ndarray, e_moving: np.ndarray, cfg: KineticEnergyConfig, fps: float, pause: int,
+                        step: float) -> tuple[list[tuple[int, int, int]], float]:
+    """(intervals of at least t̂, threshold) at the lowest Ŵ with the most such intervals; shorter ones dropped."""
+    best: list[tuple[int, int, int]] = []
+    best_thr = 0.0
+    for k in range(int(np.ceil(1.0 / cfg.threshold_step_fraction))):
+        ivs = [(a, b) for a, b in _find_changepoints(w_total, k * step, pause) if (b - a) / fps >= cfg.t_hat_s]
+        if not ivs:
+            break
+        found = _assign_targets(ivs, e_moving, cfg.merge_same_target)
+        if len(found) > len(best):
+            best, best_thr = found, k * step
+    return best, best_thr
+
+
 def detect_procedures(
     pixels: np.ndarray,
     valid: np.ndarray,
@@ -436,7 +451,15 @@ def detect_procedures(
             accepted = found
             break
     if accepted is None:
-        raise SegmentationError(f"no energy threshold gives procedures that all last >= t̂ = {cfg.t_hat_s} s")
+        # A short burst that survives every threshold (a tracker re-initialised onto a wrong spot, then
+        # corrected) makes the paper's rule fail outright. By the paper's assumption 2 an interval shorter than
+        # t̂ is never a procedure, so drop such bursts: take the lowest threshold that keeps the most intervals
+        # of at least t̂, and warn.
+        accepted, threshold = _fallback_threshold(w_total, e_moving, cfg, fps, pause, step)
+        if not accepted:
+            raise SegmentationError(f"no energy threshold gives procedures that last >= t̂ = {cfg.t_hat_s} s")
+        log.warning("no energy threshold gives only intervals >= t̂ = %.2f s; kept the %d longer ones at Ŵ = %.3g "
+                    "and dropped shorter bursts (tracking artefacts)", cfg.t_hat_s, len(accepted), threshold)
     s = int(round(cfg.settle_s * fps))
     procedures: list[Procedure] = []
     for a, b, tgt in accepted:

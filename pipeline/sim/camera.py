@@ -158,18 +158,23 @@ def add_depth_noise(depth_m: np.ndarray, cfg: CameraConfig, rng: np.random.Gener
        ≈ 1.7 mm at 0.9 m, comparable to the Azure Kinect's specified random error).
     3. Quantisation to ``quantum_m`` (whole millimetres).
     """
-    z = depth_m.astype(np.float64)
+    # float32 throughout (half the memory traffic of float64; sub-micrometre rounding against 1 mm quanta)
+    z = np.asarray(depth_m, dtype=np.float32)
     valid = z > 0
-    pad = np.pad(z, 1, mode="edge")
-    jump = np.zeros_like(z, dtype=bool)
-    for dv, du in ((0, 1), (2, 1), (1, 0), (1, 2)):
-        nb = pad[dv:dv + z.shape[0], du:du + z.shape[1]]
-        jump |= (np.abs(nb - z) > cfg.edge_jump_m) | (nb <= 0)
+    # 4-neighbour depth edges (and edges against invalid pixels), from the differences along each axis
+    dv = np.abs(np.diff(z, axis=0)) > cfg.edge_jump_m
+    du = np.abs(np.diff(z, axis=1)) > cfg.edge_jump_m
+    jump = ~valid.copy()
+    jump[1:] |= dv | ~valid[:-1]
+    jump[:-1] |= dv | ~valid[1:]
+    jump[:, 1:] |= du | ~valid[:, :-1]
+    jump[:, :-1] |= du | ~valid[:, 1:]
     valid &= ~jump
-    sigma = cfg.noise_sigma0_m + cfg.noise_k_per_m * (z - 0.4) ** 2
-    noisy = z + rng.standard_normal(z.shape) * sigma
-    noisy = np.round(noisy / cfg.quantum_m) * cfg.quantum_m
-    return np.where(valid & (noisy > 0), noisy, 0.0).astype(np.float32)
+    sigma = np.float32(cfg.noise_sigma0_m) + np.float32(cfg.noise_k_per_m) * (z - np.float32(0.4)) ** 2
+    noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * sigma
+    q = np.float32(cfg.quantum_m)
+    noisy = np.round(noisy / q) * q
+    return np.where(valid & (noisy > 0), noisy, np.float32(0.0))
 
 
 # --------------------------------------------------------------------------- renderer selection

@@ -93,7 +93,7 @@ class Demonstrator:
         return scale * self.cfg.tremor_m * np.sin(2 * math.pi * self._tremor_freq * t + self._tremor_phase)
 
     def _apply(self, T_H: np.ndarray, aperture: float, prev_part_T: np.ndarray | None) -> np.ndarray | None:
-        self.hand.set(T_H, aperture)
+        self.hand.set(T_H, aperture, place=False)  # visual-only: placed once per rendered frame (record)
         if self.carrying is None:
             return None
         body = self.ids[self.carrying]
@@ -211,6 +211,9 @@ class Demonstrator:
             yield from self._move(T_H_pre, T_H_in, self._dur(cfg.insert_s), (ap_closed,) * 2, tremor=0.0)
             # release: the part is left to physics, still at rest
             p.resetBaseVelocity(self.ids[name], [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+            # awake, so that it settles the last half millimetre (a recorder may let resting bodies sleep)
+            p.changeDynamics(self.ids[name], -1, activationState=p.ACTIVATION_STATE_WAKE_UP,
+                             physicsClientId=self.client)
             self.carrying = None
             rec.i_end = self.step_index
             self.procedures.append(rec)

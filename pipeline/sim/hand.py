@@ -54,6 +54,7 @@ class Hand:
         self.index_tip = _visual_body(client, p.GEOM_SPHERE, radius=TIP_RADIUS_M, rgba=INDEX_MARK)
         self.T_world_H = np.eye(4)
         self.aperture = 0.08
+        self._placed = True  # the bodies show the last set() pose
 
     def bodies(self) -> list[int]:
         return [self.palm, self.forearm, *self.fingers, self.knuckles, self.thumb_tip, self.index_tip]
@@ -68,9 +69,20 @@ class Hand:
         o = self.T_world_H[:3, 3]
         return o - 0.5 * self.aperture * x, o + 0.5 * self.aperture * x
 
-    def set(self, T_world_H: np.ndarray, aperture_m: float) -> None:
+    def set(self, T_world_H: np.ndarray, aperture_m: float, place: bool = True) -> None:
+        """Hand frame and aperture. The hand is visual-only (no collision shapes), so a caller that sets it at
+        every physics step may pass ``place=False`` and call :meth:`place` once before each render."""
         self.T_world_H = np.asarray(T_world_H, float)
         self.aperture = float(aperture_m)
+        self._placed = False
+        if place:
+            self.place()
+
+    def place(self) -> None:
+        """Move the hand's bodies to the last :meth:`set` pose (no-op when they are there already)."""
+        if self._placed:
+            return
+        self._placed = True
         R, o = self.T_world_H[:3, :3], self.T_world_H[:3, 3]
         x, z = R[:, 0], R[:, 2]
         palm_c = o - PALM_BACK_M * z
@@ -93,7 +105,8 @@ class Hand:
         self._place(self.forearm, _capsule_T(wrist, wrist + 0.24 * d))
 
     def park(self) -> None:
-        """Out of view (below the floor)."""
+        """Out of view (below the floor), until the next set()."""
+        self._placed = True
         for b in self.bodies():
             p.resetBasePositionAndOrientation(b, [0, 0, -5], [0, 0, 0, 1], physicsClientId=self.client)
 

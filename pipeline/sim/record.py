@@ -143,6 +143,11 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
             p.setTimeStep(dt, physicsClientId=client)
             p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, physicsClientId=client)
             ids = build_world(client, layout, cam)
+            # Resting bodies may sleep (Bullet's deactivation): the mounted stacks' many box contacts were 40 %
+            # of the recording time; the demonstrator wakes a part when it lets go of it, and contacts wake
+            # the parts it lands on
+            for body in ids.values():
+                p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=client)
             for _ in range(int(0.3 * cfg.physics_hz)):  # let everything come to rest
                 p.stepSimulation(physicsClientId=client)
             demo = Demonstrator(client, ids, order, np.random.default_rng([cfg.seed, 2]),
@@ -159,6 +164,7 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
                     i = len(T_world_part)
                     if cfg.max_frames is not None and i >= cfg.max_frames:
                         break
+                    demo.hand.place()
                     frame = render(client, cam, noise_rng if cfg.depth_noise else None)
                     pending.append(pool.submit(write_frame, tmp, i, frame.rgb, frame.depth_m, depth_scale))
                     T_world_part.append([get_base_T(ids[n], client) for n in PART_NAMES])

@@ -217,3 +217,53 @@ def test_each_part_moves_once_disturbances_merged_or_dropped():
                              mk("gear3", "baseplate", 400, 500), mk("shaft1", "gear3", 540, 560)])  # dropped
     assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 200, 350),
                                                             ("gear3", 400, 500)]
+
+
+def test_support_hidden_after_landing_is_read_from_before():
+    """A gear landing around its shaft hides it (the shaft's track goes invalid): the shaft's pose from the
+    frames just before the end still identifies it as the support (regression: seed 301, gear1 → baseplate)."""
+    import dataclasses
+
+    from pipeline.imitation.chain import refine_references
+
+    labels = ["baseplate", "shaft1", "gear1"]
+    n = 60
+    poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(3, axis=1)
+    poses[:, 1, :3, 3] = [-0.03, 0.01, 0.002]  # shaft1 in its hole
+    poses[:, 2, :3, 3] = [-0.03, 0.01, 0.012]  # gear1 on shaft1 once placed
+    valid = np.ones((n, 3), bool)
+    valid[30:, 1] = False  # shaft1 hidden from the gear's landing on
+
+    @dataclasses.dataclass(frozen=True)
+    class Proc:
+        target: str
+        reference: str
+        i_start: int = 10
+        i_end: int = 30
+
+    out = refine_references([Proc("gear1", "baseplate")], poses, valid, labels, FPS)
+    assert out[0].reference == "shaft1"
+    valid[:, 1] = False  # never seen: no evidence, the segmentation's O⊥ stays
+    assert refine_references([Proc("gear1", "baseplate")], poses, valid, labels, FPS)[0].reference == "baseplate"
+
+
+def test_same_part_again_after_a_dropped_disturbance_is_one_procedure():
+    import dataclasses
+
+    from pipeline.imitation.chain import one_move_per_part
+
+    @dataclasses.dataclass(frozen=True)
+    class Proc:
+        target: str
+        reference: str
+        i_start: int
+        i_end: int
+        t_start: float
+        t_end: float
+
+    mk = lambda t, r, a, b: Proc(t, r, a, b, a / 30, b / 30)  # noqa: E731
+    # gear1's O⊥ is wrong in the first piece, so the shaft's jostle is not recognised as its reference's
+    out = one_move_per_part([mk("shaft1", "baseplate", 0, 90), mk("gear1", "gear0", 631, 679),
+                             mk("shaft1", "gear1", 701, 721), mk("gear1", "shaft1", 725, 756),
+                             mk("gear1", "shaft1", 900, 950)])  # 4.8 s later: not a continuation, dropped
+    assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 631, 756)]

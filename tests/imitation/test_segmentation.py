@@ -225,3 +225,21 @@ def test_config_validation_lists_valid_values():
     with pytest.raises(ValueError, match="unknown parts"):
         run(make_demo(0), masses={"gear9": 1.0})
     assert replace(KineticEnergyConfig(), t_hat_s=0.7).t_hat_s == 0.7
+
+
+def test_burst_that_survives_every_threshold_is_dropped():
+    """A part re-initialised onto a wrong spot and sliding back (seed 300, shaft2) gives a short burst of
+    energy stronger than any procedure: no threshold leaves only intervals >= t̂ and the paper's rule fails.
+    By its assumption 2 the burst is not a procedure: the fallback drops it and keeps the three procedures."""
+    from pipeline.imitation.segmentation import _fallback_threshold
+
+    T, n = 400, 3
+    e = np.zeros((T, n))
+    for j, (a, b) in enumerate([(20, 80), (120, 170), (220, 290)]):  # three procedures of 1.7-2.3 s
+        e[a:b, j] = 100.0 * np.sin(np.linspace(0, np.pi, b - a)) ** 2
+    e[340:349, 0] = 5000.0 * np.sin(np.linspace(0, np.pi, 9)) ** 2  # the burst: 0.3 s, 50× stronger
+    cfg = KineticEnergyConfig()
+    w = e.sum(axis=1)
+    found, thr = _fallback_threshold(w, e, cfg, FPS, pause=3, step=cfg.threshold_step_fraction * w.max())
+    assert [(t, a // 10, b // 10) for a, b, t in found] == [(0, 2, 8), (1, 12, 17), (2, 22, 29)]
+    assert thr == 0.0

@@ -257,6 +257,18 @@ def test_train_writes_weights_checkpoint_curves_and_resumes(tmp_path):
         train(TrainConfig(**{**cfg, "input_hw": (128, 128)}, max_iters_per_epoch=1, resume=True))
 
 
+def test_fine_tuning_from_weights_on_two_datasets(tmp_path):
+    """--init starts from given weights (fresh schedule) and several synth folders train as one dataset."""
+    a, b = _tiny_dataset(tmp_path / "a"), _tiny_dataset(tmp_path / "b")
+    cfg = dict(out=tmp_path / "w" / "det.pt", model="nano", epochs=1, input_hw=(96, 128), crop_hw=(64, 64),
+               batch=3, progress=False, threads=1, max_iters_per_epoch=1)
+    train(TrainConfig(dataset=a, **cfg))
+    s = train(TrainConfig(dataset=[a, b], **{**cfg, "out": tmp_path / "w2" / "det.pt"}, init=tmp_path / "w" / "det.pt"))
+    assert s["images"] == 12 and s["init"] == str(tmp_path / "w" / "det.pt") and s["dataset"] == [str(a), str(b)]
+    with pytest.raises(UserError, match="YOLOX-nano"):
+        train(TrainConfig(dataset=a, **{**cfg, "model": "tiny"}, init=tmp_path / "w" / "det.pt"))
+
+
 def test_bad_datasets_are_one_line_user_errors(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(UserError, match="annotations.json"):

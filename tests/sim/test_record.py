@@ -92,3 +92,24 @@ def test_bad_orders_and_existing_output_are_refused(tmp_path):
     with pytest.raises(UserError, match="not empty"):
         record(out, RecordConfig(width=64, height=48), progress=False, stop_after_procedures=0)
     assert (out / "keep").exists()
+
+
+def test_hand_set_without_place_moves_its_bodies_only_on_place():
+    """The demonstrator sets the (visual-only) hand every physics step but places it once per frame."""
+    import pybullet as p
+
+    from pipeline.sim.hand import Hand
+
+    c = p.connect(p.DIRECT)
+    try:
+        hand = Hand(c)
+        hand.set(G.make_T(np.eye(3), [0.3, 0.0, 0.2]), 0.05)
+        palm0 = np.array(p.getBasePositionAndOrientation(hand.palm, physicsClientId=c)[0])
+        hand.set(G.make_T(np.eye(3), [0.5, 0.1, 0.2]), 0.05, place=False)
+        assert np.allclose(p.getBasePositionAndOrientation(hand.palm, physicsClientId=c)[0], palm0)
+        hand.place()
+        moved = np.array(p.getBasePositionAndOrientation(hand.palm, physicsClientId=c)[0]) - palm0
+        assert np.allclose(moved, [0.2, 0.1, 0.0], atol=1e-9)
+        assert all(p.getCollisionShapeData(b, -1, physicsClientId=c) == () for b in hand.bodies())  # visual only
+    finally:
+        p.disconnect(c)

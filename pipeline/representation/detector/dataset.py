@@ -105,12 +105,15 @@ def read_records(root: Path) -> list[ImageRecord]:
 
 
 class CocoDataset:
-    """Records of one COCO folder; images are read and letterboxed on demand (nothing cached: a few GB)."""
+    """Records of one or more COCO folders (concatenated, in the order given); images are read and letterboxed on
+    demand (nothing cached: a few GB)."""
 
-    def __init__(self, root: Path, input_hw: tuple[int, int], verify: bool = True):
-        self.root = Path(root)
+    def __init__(self, root: Path | list[Path] | tuple[Path, ...], input_hw: tuple[int, int], verify: bool = True):
+        roots = [Path(r) for r in root] if isinstance(root, (list, tuple)) else [Path(root)]
+        self.roots = roots
+        self.root = roots[0]
         self.input_hw = tuple(input_hw)
-        self.records = read_records(self.root)
+        self.records = [r for one in roots for r in read_records(one)]
         if verify:  # a corrupt image is refused now, not an hour into training (1/8-size decode: ~1 ms each)
             for r in self.records:
                 if cv2.imread(str(r.path), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:

@@ -39,14 +39,14 @@ from pipeline.representation.detector.ema import ModelEMA
 from pipeline.representation.detector.loss import YOLOXLoss
 from pipeline.representation.detector.model import SIZES, build_model, count_params
 from pipeline.representation.detector.validate import Validator
-from pipeline.representation.detector.weights import check_input_hw, save_weights
+from pipeline.representation.detector.weights import check_input_hw, load_weights, save_weights
 
 CKPT_VERSION = 1
 
 
 @dataclass
 class TrainConfig:
-    dataset: Path
+    dataset: Path | tuple[Path, ...]  # one synth folder, or several (concatenated)
     out: Path
     model: str = "nano"
     epochs: int = 30
@@ -65,12 +65,20 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     resume: bool = False
+    init: Path | None = None  # start from these weights (fine-tuning): fresh optimiser and schedule
     max_iters_per_epoch: int | None = None  # tests and timing runs
     progress: bool = True
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.dataset, self.out = Path(self.dataset), Path(self.out)
+        if isinstance(self.dataset, (list, tuple)):
+            self.dataset = tuple(Path(d) for d in self.dataset)
+            if len(self.dataset) == 1:
+                self.dataset = self.dataset[0]
+        else:
+            self.dataset = Path(self.dataset)
+        self.out = Path(self.out)
+        self.init = Path(self.init) if self.init is not None else None
         self.val = Path(self.val) if self.val is not None else None
         if self.model not in SIZES:
             raise UserError(f"unknown model {self.model!r}; valid: {', '.join(SIZES)}")
@@ -97,7 +105,14 @@ class TrainConfig:
 
     def to_json(self) -> dict:
         d = asdict(self)
-        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+        def plain(v):
+            if isinstance(v, Path):
+                return str(v)
+            if isinstance(v, (tuple, list)):
+                return [plain(x) for x in v]
+            return v
+
+        return {k: plain(v) for k, v in d.items()}
 
 
 def parse_wxh(text: str, what: str = "size") -> tuple[int, int]:
@@ -202,7 +217,13 @@ def train(cfg: TrainConfig) -> dict:
     aug = Augmenter(ds.load_letterboxed, len(ds), AugmentConfig(crop_hw=cfg.crop_hw, mixup_prob=cfg.mixup_prob))
 
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.model, len(CLASSES)).train().to(memory_format=torch.channels_last)
+    model = build_model(cfg.model, len(CLASSES))
+    if cfg.init is not None and not (cfg.resume and cfg.ckpt_path.is_file()):  # a resumed run has its own state
+        init_model, info = load_weights(cfg.init, expect_model=cfg.model)
+        model.load_state_dict(init_model.state_dict())
+        print(f"fine-tuning from {cfg.init} ({info['meta'].get('epochs', '?')} epochs on "
+              f"{info['meta'].get('dataset', '?')})")
+    model = model.train().to(memory_format=torch.channels_last)
     opt = make_optimizer(model, cfg)
     crit = YOLOXLoss(len(CLASSES))
     ipe = -(-len(ds) // cfg.batch)
@@ -275,7 +296,7 @@ def train(cfg: TrainConfig) -> dict:
         atomic_write_json(cfg.side_path("_history.json"), history)
 
     last = history[-1] if history else {}
-    meta = {"dataset": str(cfg.dataset), "images": len(ds), "boxes_per_class": dict(zip(CLASSES, counts.tolist())),
+    meta = {"dataset": cfg.to_json()["dataset"], "init": str(cfg.init) if cfg.init else None, "images": len(ds), "boxes_per_class": dict(zip(CLASSES, counts.tolist())),
             "epochs": cfg.epochs, "seed": cfg.seed, "crop_hw": list(cfg.crop_hw), "batch": cfg.batch,
             "optimizer": cfg.optimizer, "lr": cfg.lr, "train_s": round(train_s, 1), "threads": cfg.threads,
             "val": str(cfg.val) if cfg.val else None, "val_map50": last.get("val_map50"),
