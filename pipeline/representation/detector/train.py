@@ -296,7 +296,8 @@ def train(cfg: TrainConfig) -> dict:
         atomic_write_json(cfg.side_path("_history.json"), history)
 
     last = history[-1] if history else {}
-    meta = {"dataset": cfg.to_json()["dataset"], "init": str(cfg.init) if cfg.init else None, "images": len(ds), "boxes_per_class": dict(zip(CLASSES, counts.tolist())),
+    meta = {"dataset": cfg.to_json()["dataset"], "init": str(cfg.init) if cfg.init else None, "images": len(ds),
+            "boxes_per_class": dict(zip(CLASSES, counts.tolist())),
             "epochs": cfg.epochs, "seed": cfg.seed, "crop_hw": list(cfg.crop_hw), "batch": cfg.batch,
             "optimizer": cfg.optimizer, "lr": cfg.lr, "train_s": round(train_s, 1), "threads": cfg.threads,
             "val": str(cfg.val) if cfg.val else None, "val_map50": last.get("val_map50"),
