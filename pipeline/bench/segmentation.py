@@ -79,7 +79,8 @@ def _ours(rep: Representation, fps: float) -> list[LabelledInterval]:
     """What ``learn`` does: Algorithm 1, each part moved once, O⊥ checked in 3-D."""
     labels = [str(x) for x in rep.labels]
     try:
-        seg = detect_procedures(rep.pixels, rep.valid, labels, fps)
+        motion_px, _, known = rep.motion()
+        seg = detect_procedures(motion_px, known, labels, fps)
     except SegmentationError:
         return []
     procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, labels, fps)
@@ -96,7 +97,7 @@ def run(seed: int = 0) -> dict:
         fps = float(json.loads((demo / "camera.json").read_text())["fps"])
         data.append((plan, demo, rep, fps, _gt(demo)))
     dev, test = data[:DEV_DEMOS], data[DEV_DEMOS:]
-    xs = [baseline_input(rep.pixels, rep.valid, fps) for _, _, rep, fps, _ in data]
+    xs = [baseline_input(*rep.motion()[::2], fps) for _, _, rep, fps, _ in data]  # the same input as ours
     tuned = {m: tune(m, None, [DevDemo(xs[k], [(g.i_start, g.i_end) for g in d[4]]) for k, d in enumerate(dev)],
                      miou) for m in METHODS}
     methods: dict[str, dict] = {}

@@ -130,7 +130,8 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     fps = float(rec.camera.fps)
     labels = [str(x) for x in rep.labels]
     try:
-        seg = detect_procedures(rep.pixels, rep.valid, labels, fps, cfg.segmentation)
+        motion_px, _, known = rep.motion()  # a part hidden in the hand: its fingertip-following prediction
+        seg = detect_procedures(motion_px, known, labels, fps, cfg.segmentation)
     except SegmentationError as e:
         raise UserError(str(e)) from None
     procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, labels, fps)

@@ -5,7 +5,10 @@
     >>> rep.track("gear0")                           # (t, pixels, poses, valid) of one part
 
 Invalid entries (part not seen, occluded, lost, or a skipped bad frame) have ``valid`` False and NaN
-pixels/poses: nothing is invented. ``quality`` (T, n) is the tracker's score (extra field).
+pixels/poses: nothing is invented. Extra fields: ``quality`` (T, n), the tracker's score; ``carried_pixels``
+(T, n, 2) and ``carried_poses`` (T, n, 4, 4), NaN except where a part hidden in the demonstrator's hand was
+followed with the fingertips (pipeline/representation/carry.py) — a prediction, kept apart from the
+measurements; :meth:`Representation.motion` merges it in for the segmentation.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ class Representation:
     poses: np.ndarray  # (T, n, 4, 4) T_cam_part
     valid: np.ndarray  # (T, n) bool
     quality: np.ndarray | None = None  # (T, n)
+    carried_pixels: np.ndarray | None = None  # (T, n, 2), NaN where not carried
+    carried_poses: np.ndarray | None = None  # (T, n, 4, 4), NaN where not carried
 
     def __post_init__(self) -> None:
         self.labels = np.asarray(self.labels).astype(str)
@@ -40,12 +45,35 @@ class Representation:
         self.valid = np.asarray(self.valid, bool)
         self.pixels = np.where(self.valid[..., None], self.pixels, np.nan)
         self.poses = np.where(self.valid[..., None, None], self.poses, np.nan)
+        if (self.carried_pixels is None) != (self.carried_poses is None):
+            raise ValueError("representation: carried_pixels and carried_poses come together")
+        if self.carried_pixels is not None:
+            for name, shape in (("carried_pixels", (T, n, 2)), ("carried_poses", (T, n, 4, 4))):
+                if np.shape(getattr(self, name)) != shape:
+                    raise ValueError(f"representation: {name} has shape {np.shape(getattr(self, name))}, want {shape}")
+
+    @property
+    def carried(self) -> np.ndarray:
+        """(T, n) bool: frames where a part was followed in the hand (never where it is valid)."""
+        if self.carried_pixels is None:
+            return np.zeros(self.valid.shape, bool)
+        return np.isfinite(self.carried_pixels).all(axis=-1) & ~self.valid
+
+    def motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(pixels, poses, known): the measurements, and where a part was hidden in the hand, its prediction."""
+        c = self.carried
+        if not c.any():
+            return self.pixels, self.poses, self.valid
+        pixels = np.where(c[..., None], self.carried_pixels, self.pixels)
+        poses = np.where(c[..., None, None], self.carried_poses, self.poses)
+        return pixels, poses, self.valid | c
 
     @classmethod
     def empty(cls, labels, t) -> Representation:
         T, n = len(t), len(labels)
         return cls(np.asarray(labels), np.asarray(t, float), np.full((T, n, 2), np.nan),
-                   np.full((T, n, 4, 4), np.nan), np.zeros((T, n), bool), np.zeros((T, n)))
+                   np.full((T, n, 4, 4), np.nan), np.zeros((T, n), bool), np.zeros((T, n)),
+                   np.full((T, n, 2), np.nan), np.full((T, n, 4, 4), np.nan))
 
     def index(self, label: str) -> int:
         hits = np.nonzero(self.labels == label)[0]
@@ -60,6 +88,9 @@ class Representation:
     def save(self, path: Path) -> None:
         buf = io.BytesIO()
         extra = {} if self.quality is None else {"quality": np.asarray(self.quality, float)}
+        if self.carried_pixels is not None and np.isfinite(self.carried_pixels).any():
+            extra.update(carried_pixels=np.asarray(self.carried_pixels, float),
+                         carried_poses=np.asarray(self.carried_poses, float))
         np.savez_compressed(buf, labels=self.labels, t=self.t, pixels=self.pixels, poses=self.poses,
                             valid=self.valid, **extra)
         atomic_write_bytes(Path(path), buf.getvalue())
@@ -74,7 +105,8 @@ class Representation:
             missing = [k for k in FIELDS if k not in z]
             if missing:
                 raise UserError(f"{path} lacks {', '.join(missing)}")
+            carried = (z["carried_pixels"], z["carried_poses"]) if "carried_pixels" in z else (None, None)
             return cls(z["labels"], z["t"], z["pixels"], z["poses"], z["valid"],
-                       z["quality"] if "quality" in z else None)
+                       z["quality"] if "quality" in z else None, *carried)
         except (ValueError, OSError) as e:
             raise UserError(f"{path} is not a valid representation file ({e})") from e

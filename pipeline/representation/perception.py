@@ -25,6 +25,7 @@ import numpy as np
 from pipeline.errors import UserError
 from pipeline.io.recording import CameraInfo
 from pipeline.product import PART_NAMES, check_part
+from pipeline.representation.carry import HandCarry
 from pipeline.representation.tracker.modalities import Frame
 from pipeline.representation.tracker.tracker import PartTracker, TrackerConfig
 
@@ -55,7 +56,7 @@ def load_default_detector() -> Callable:
 class Perception:
     def __init__(self, camera: CameraInfo, detect: Callable | None = None, parts: Iterable[str] = PART_NAMES,
                  config: TrackerConfig | None = None, redetect_every: int = 5, refresh_every: int = 30,
-                 refresh_below: float = 0.92):
+                 refresh_below: float = 0.92, follow_hand: bool = True):
         self.camera = camera
         self.parts = tuple(check_part(p) for p in parts)
         self._detect = detect
@@ -68,6 +69,8 @@ class Perception:
         self._since_detect = 10 ** 9
         self.clock = 0  # frame index, set by the caller (replay): init_events are (clock, label)
         self.init_events: list[tuple[int, str]] = []
+        # video (step): a part hidden in the demonstrator's hand follows the fingertips (carry.py)
+        self.carry = HandCarry(camera.K) if follow_hand else None
 
     @property
     def detect(self) -> Callable:
@@ -131,6 +134,8 @@ class Perception:
         or not found yet / hidden for 15 frames (every ``redetect_every`` frames), and re-initialise them from
         their boxes (kept only if the new fit is valid or better than the old one)."""
         frame = self._frame(rgb, depth_m)
+        if self.carry is not None:
+            self.carry.before_track(rgb, depth_m, self.trackers)
         for t in self.trackers.values():
             t.track(frame)
         self._since_detect += 1
@@ -152,7 +157,15 @@ class Perception:
                 for p in mediocre:
                     if p in boxes:
                         self._try_init(frame, p, boxes[p], margin=0.03)
+        if self.carry is not None:
+            self.carry.after_track(frame, rgb, depth_m, self.trackers)
         return self.trackers
+
+    @property
+    def carried(self) -> dict[str, np.ndarray]:
+        """Parts hidden in the demonstrator's hand after the last :meth:`step`: predicted T_cam_part (not a
+        measurement; see carry.py)."""
+        return self.carry.predicted if self.carry is not None else {}
 
     def _try_init(self, frame: Frame, p: str, box: np.ndarray, margin: float | None = None) -> None:
         """Re-initialise ``p`` from ``box``; with ``margin`` keep the result only if its quality beats the

@@ -127,6 +127,10 @@ def run_tracking(rec: Recording, perception: Perception, progress: bool = True,
                     rep.valid[i, j] = True
                     valid[p] = True
                 rep.quality[i, j] = t.quality if t.T is not None else 0.0
+                if p in perception.carried and not valid.get(p):
+                    T = perception.carried[p]
+                    rep.carried_poses[i, j] = T
+                    rep.carried_pixels[i, j] = t.pixel(rec.camera.K)
         t2 = time.perf_counter()
         t_track += t2 - t1
         if overlay is not None:
@@ -138,7 +142,8 @@ def run_tracking(rec: Recording, perception: Perception, progress: bool = True,
     prof.update({f"track: {k}": v for k, v in PROFILE.items()})
     if bad > MAX_BAD_FRACTION * len(rec):
         raise UserError(f"{rec.folder}: {bad} of {len(rec)} frames are unreadable or have no valid depth")
-    rep = Representation(rep.labels, rep.t, rep.pixels, rep.poses, rep.valid, rep.quality)
+    rep = Representation(rep.labels, rep.t, rep.pixels, rep.poses, rep.valid, rep.quality, rep.carried_pixels,
+                         rep.carried_poses)
     return {"representation": rep, "bad_frames": bad, "fps": (len(rec) - bad) / max(t_track, 1e-9), "profile_s": prof}
 
 

@@ -268,9 +268,16 @@ class Executor:
             self._check(servo.joint_move(T_hover, cfg.transfer_s), "approach")
             if not cfg.closed_loop:
                 break
-            again = self._observe([P], n=cfg.observe_n)
+            # from the estimate before the approach first (the open gripper hides part of it; the detector
+            # may miss it then), else detected afresh (it may have been moved)
+            again = self._observe([P], hints={P: T_b_part}, n=cfg.observe_n)
             if P not in again:
-                raise ProcedureFailed(f"{P} lost from view at the pre-grasp pose")
+                again = self._observe([P], n=cfg.observe_n)
+            if P not in again:
+                # hidden under the gripper: nothing says it moved; grasp at the earlier estimate (the finger
+                # gap check below tells a miss)
+                log.info("%s hidden at the pre-grasp pose: grasping at the estimate from before the approach", P)
+                break
             T_new = self._upright(again[P].T_base_part)
             if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) < cfg.reobserve_move_m:
                 break

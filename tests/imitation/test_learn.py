@@ -11,9 +11,10 @@ from pipeline import geometry as G
 from pipeline.errors import UserError
 from pipeline.imitation.chain import chain_entry, fill_track, mean_pose, snap_coaxial
 from pipeline.imitation.dmp import CartesianDMP
-from pipeline.imitation.grasp import fingertips_in_frame, grasp_from_demo
+from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.learn import check_chain
 from pipeline.imitation.skill import Skill, SkillProcedure, load_skill
+from pipeline.representation.hand import fingertips_in_frame
 
 K = G.intrinsics_matrix(600.0, 600.0, 319.5, 239.5)
 FPS = 30.0

@@ -160,6 +160,15 @@ class PartTracker:
         PROFILE["quality"] += time.perf_counter() - t0
         return float(np.sqrt(q_depth * q_region)), visible, rc
 
+    def depth_fit(self, frame: Frame, T: np.ndarray) -> tuple[float, float]:
+        """(fraction of the visible model surface that the depth image confirms within 5 mm, visible fraction)
+        at pose T: geometry only (the colour contrast can drop for a part that is there)."""
+        m = self.model
+        v = m.nearest_view(T)
+        dc = depth_correspondences(frame, T, m.surface_pts[v], m.surface_normals[v], 0.005)
+        visible = dc.n_visible / max(dc.n_projected, 1) if dc.n_projected >= 0.3 * len(m.surface_pts[v]) else 1.0
+        return len(dc.w) / max(dc.n_visible, 1), visible
+
     def canonical(self, T: np.ndarray) -> np.ndarray:
         """Gears and shafts are prisms, symmetric under a half turn about a horizontal axis through their
         centre; of the two equivalent poses report the one with +Z up (parts are never upside down here)."""
@@ -269,9 +278,13 @@ class PartTracker:
         for yaw, R in hyps:
             T0 = self._box_pose(frame.K, uv, z_med, up_cam, yaw, R)
             T = self.refine(frame, T0, cfg.scales_init, cfg.thresholds_init)
-            q, _, _ = self.evaluate(frame, T)
-            if best is None or q > best[0]:
-                best = (q, T)
+            q, vis, _ = self.evaluate(frame, T)
+            # × visible: at a wrong yaw the part's real features (the baseplate's peg) stand nearer than the
+            # model's surface there and read as occluders, not as misfits; the quality alone barely drops
+            # (measured: the baseplate turned by 180° scored within the depth noise of the right pose)
+            score = q * vis
+            if best is None or score > best[0]:
+                best = (score, T)
         self._polish(frame, best[1])
         return True
 

@@ -1,0 +1,80 @@
+"""HandCarry's rules (pipeline/representation/carry.py) on a scripted hand and a stand-in tracker.
+
+The fingertips and the tracker's fits are scripted here, so each rule is checked on its own: a part the hand
+takes is followed and reported once its resting place is seen empty; a part the hand only covers is not; the
+fingers opening ends the carry where the part was let go.
+"""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from pipeline import geometry as G
+from pipeline.representation.carry import HandCarry
+
+K = G.intrinsics_matrix(600.0, 600.0, 319.5, 239.5)
+CFG = SimpleNamespace(min_visible=0.3, valid_quality=0.6, lost_quality=0.5)
+
+
+class StandIn:
+    """What HandCarry reads of a PartTracker; ``empty_origin`` scripts what the depth shows at the old place."""
+
+    def __init__(self, T):
+        self.T, self.T_prev, self.valid, self.quality, self.visible = T.copy(), None, True, 0.9, 0.9
+        self.cfg, self.model = CFG, SimpleNamespace(centre=np.zeros(3), radius=0.01)
+        self.empty_origin = False
+
+    def evaluate(self, frame, T):
+        return (0.0, 1.0, None) if self.empty_origin else (0.0, 0.1, None)  # hidden under the hand, or gone
+
+    def depth_fit(self, frame, T):
+        return (0.0, 1.0) if self.empty_origin else (0.0, 0.1)
+
+    def _finish(self, frame, T, learn):
+        self.T, self.valid = T.copy(), True
+
+
+def run(script):
+    """script: list of (tips dict, tracker valid?, origin empty?) per frame → (carry, tracker, predicted list)."""
+    T0 = G.make_T(np.eye(3), [0.0, 0.0, 0.9])
+    t = StandIn(T0)
+    carry = HandCarry(K)
+    trackers = {"gear1": t}
+    out = []
+    carry.after_track(None, None, None, trackers)  # frame 0: valid at rest
+    for tips, valid, empty in script:
+        carry.tips = lambda rgb, depth, uv, tips=tips: dict(tips)
+        carry.before_track(None, None, trackers)
+        t.valid, t.empty_origin = valid, empty
+        if not valid:
+            t.quality = 0.0  # hidden: the tracker keeps the pose it was started from
+        carry.after_track(None, None, None, trackers)
+        out.append(carry.predicted.get("gear1"))
+    return carry, t, out
+
+
+def tips_at(z, x=0.0, half_gap=0.012):
+    return {0: np.array([x - half_gap, 0.0, z]), 1: np.array([x + half_gap, 0.0, z])}
+
+
+def test_a_taken_part_follows_the_fingertips_and_is_let_go_where_the_fingers_open():
+    lift = [(tips_at(0.9 - 0.01 * k, x=0.005 * k), False, True) for k in range(1, 11)]
+    release = [(tips_at(0.8, x=0.05, half_gap=0.03), False, True)] * 3
+    carry, t, out = run([(tips_at(0.9), False, False)] + lift + release)
+    assert out[0] is None  # not reported before its resting place is seen empty
+    for k, T in enumerate(out[1:11], start=1):
+        assert T is not None and np.allclose(T[:3, 3], [0.005 * k, 0.0, 0.9 - 0.01 * k], atol=1e-9)
+    assert "gear1" not in carry.active  # the fingers opened for three frames: released
+    assert np.allclose(t.T[:3, 3], [0.05, 0.0, 0.8], atol=1e-9)  # the tracker goes on from there
+
+
+def test_a_part_the_hand_only_covers_is_never_carried():
+    hover = [(tips_at(0.9 - 0.01 * k), False, False) for k in range(40)]  # hand moves away; place never empty
+    carry, t, out = run(hover)
+    assert all(T is None for T in out) and "gear1" not in carry.active  # dropped after confirm_within frames
+    assert np.allclose(t.T[:3, 3], [0.0, 0.0, 0.9])  # and the tracker is back where the part rested
+
+
+def test_no_fingertip_near_the_part_starts_nothing():
+    carry, t, out = run([(tips_at(0.9, x=0.2), False, True)] * 5)
+    assert all(T is None for T in out) and not carry.active
