@@ -185,9 +185,12 @@ def cad_bounds() -> dict[str, np.ndarray]:
     return {n: np.asarray(trimesh.load(p.mesh, force="mesh").bounds, float) for n, p in load_assembly().parts.items()}
 
 
-def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float) -> ChainEntry:
+def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float,
+                motion: tuple[np.ndarray, np.ndarray] | None = None) -> ChainEntry:
     """Goal and object-centric trajectory for one segmented procedure (``proc``: target, reference, i_start,
-    i_end); poses (T, n, 4, 4) camera-from-part, valid (T, n)."""
+    i_end); poses (T, n, 4, 4) camera-from-part, valid (T, n). ``motion`` (poses, known): the same with the
+    predictions of a part hidden in the hand filled in (Representation.motion); used for O+'s trajectory
+    during the procedure only — the goal and O⊥ come from measurements."""
     labels = list(labels)
     jt, jr = labels.index(proc.target), labels.index(proc.reference)
     n_frames = len(valid)
@@ -203,10 +206,11 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     # The rising edge is where the energy crosses the threshold, when O+ already moves; a DMP starts at rest,
     # so the demo trajectory starts one settle window earlier, while the hand closes on the resting part.
     a0 = max(0, a - s)
-    seg_ok = valid[a0 : b + 1, jt]
+    traj_poses, traj_known = motion if motion is not None else (poses, valid)
+    seg_ok = traj_known[a0 : b + 1, jt]
     if seg_ok.sum() < 0.3 * (b + 1 - a0):
         raise ChainError(f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure")
-    Ts = fill_track(poses[a0 : b + 1, jt], seg_ok)
+    Ts = fill_track(traj_poses[a0 : b + 1, jt], seg_ok)
     before = slice(a0, a + 1)
     ok_before = valid[before, jt]
     T_rest = mean_pose(poses[before, jt][ok_before]) if ok_before.any() else Ts[0]

@@ -130,7 +130,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     fps = float(rec.camera.fps)
     labels = [str(x) for x in rep.labels]
     try:
-        motion_px, _, known = rep.motion()  # a part hidden in the hand: its fingertip-following prediction
+        motion_px, motion_poses, known = rep.motion()  # a part hidden in the hand: its fingertip prediction
         seg = detect_procedures(motion_px, known, labels, fps, cfg.segmentation)
     except SegmentationError as e:
         raise UserError(str(e)) from None
@@ -144,7 +144,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     rows = []
     for k, proc in enumerate(procs):
         try:
-            e = chain_entry(rep.poses, rep.valid, labels, proc, fps)
+            e = chain_entry(rep.poses, rep.valid, labels, proc, fps, motion=(motion_poses, known))
         except ChainError as err:
             raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
         jt = labels.index(proc.target)
