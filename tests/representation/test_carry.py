@@ -78,3 +78,22 @@ def test_a_part_the_hand_only_covers_is_never_carried():
 def test_no_fingertip_near_the_part_starts_nothing():
     carry, t, out = run([(tips_at(0.9, x=0.2), False, True)] * 5)
     assert all(T is None for T in out) and not carry.active
+
+
+def test_representation_keeps_the_prediction_apart_and_merges_it_for_motion(tmp_path):
+    from pipeline.io.representation import Representation
+
+    rep = Representation.empty(["gear0", "gear1"], np.arange(4) / 30)
+    rep.valid[:, 0] = True
+    rep.pixels[:, 0], rep.poses[:, 0] = [10.0, 20.0], np.eye(4)
+    rep.valid[[0, 3], 1] = True
+    rep.pixels[[0, 3], 1] = [[100.0, 50.0], [130.0, 50.0]]
+    rep.poses[[0, 3], 1] = np.eye(4)
+    rep.carried_pixels[1:3, 1] = [[110.0, 50.0], [120.0, 50.0]]  # hidden in the hand in frames 1-2
+    rep.carried_poses[1:3, 1] = np.eye(4)
+    rep.save(tmp_path / "r.npz")
+    back = Representation.load(tmp_path / "r.npz")
+    assert not back.valid[1:3, 1].any() and np.isnan(back.pixels[1:3, 1]).all()  # measurements stay honest
+    px, poses, known = back.motion()
+    assert known[:, 1].all() and np.allclose(px[:, 1, 0], [100, 110, 120, 130]) and np.isfinite(poses[1:3, 1]).all()
+    assert back.carried[:, 1].tolist() == [False, True, True, False]
