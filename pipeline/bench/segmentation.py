@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
-from pipeline.imitation.chain import one_move_per_part, refine_references
+from pipeline.imitation.chain import resolve_chain
 from pipeline.imitation.segmentation import SegmentationError, detect_procedures
 from pipeline.io.representation import Representation
 from pipeline.product import ROOT, load_assembly
@@ -83,7 +83,7 @@ def _ours(rep: Representation, fps: float) -> list[LabelledInterval]:
         seg = detect_procedures(motion_px, known, labels, fps)
     except SegmentationError:
         return []
-    procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, labels, fps)
+    procs = resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
     return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in procs]
 
 

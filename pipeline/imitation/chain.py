@@ -176,6 +176,23 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
     return out
 
 
+def resolve_chain(procs: list, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float) -> list:
+    """The procedure chain from Algorithm 1's intervals: O⊥ checked in 3-D, then each part moved once (a
+    disturbance of the procedure's O⊥ merged into it — which needs the 3-D O⊥: by pixels a gear on a shaft can
+    read as on the baseplate), then O⊥ checked again at the merged ends (seed 301: gear1's first piece ended
+    before it reached shaft1)."""
+    bounds = cad_bounds()
+    merged = one_move_per_part(refine_references(procs, poses, valid, labels, fps, bounds))
+    again = refine_references(merged, poses, valid, labels, fps, bounds)
+
+    def volume(name: str) -> float:
+        return float(np.prod(bounds[name][1] - bounds[name][0])) if name in bounds else np.inf
+
+    # at a merged end the support may be hidden (a gear around it): of the two answers keep the tighter support,
+    # the same rule refine_references applies among candidates
+    return [b if volume(b.reference) <= volume(a.reference) else a for a, b in zip(merged, again)]
+
+
 def cad_bounds() -> dict[str, np.ndarray]:
     """CAD bounding box (2, 3) of every part in its own frame (metres), from the meshes in assets/cad."""
     import trimesh

@@ -28,7 +28,7 @@ import numpy as np
 
 from pipeline import geometry as G
 from pipeline.errors import UserError
-from pipeline.imitation.chain import ChainError, chain_entry, one_move_per_part, refine_references
+from pipeline.imitation.chain import ChainError, chain_entry, resolve_chain
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, detect_procedures, plot_energy
@@ -134,10 +134,12 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
         seg = detect_procedures(motion_px, known, labels, fps, cfg.segmentation)
     except SegmentationError as e:
         raise UserError(str(e)) from None
-    procs = refine_references(one_move_per_part(seg.procedures), rep.poses, rep.valid, labels, fps)
-    for p, q in zip(one_move_per_part(seg.procedures), procs):
-        if p.reference != q.reference:
-            log.info("O⊥ of %s: %s by pixel energy+proximity, %s in 3-D (coaxial)", p.target, p.reference, q.reference)
+    procs = resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
+    by_pixels = {p.target: p.reference for p in seg.procedures}
+    for q in procs:
+        if by_pixels.get(q.target) != q.reference:
+            log.info("O⊥ of %s: %s by pixel energy+proximity, %s in 3-D", q.target, by_pixels.get(q.target),
+                     q.reference)
     check_chain(procs)
     K = rec.camera.K
     procedures: list[SkillProcedure] = []

@@ -12,7 +12,7 @@ detector does. The fingertip marks stay in view most of the time, so:
 
 * **start**: a tracked part turns invalid (hidden or lost) while a fingertip of the hand — the thumb or index
   mark, back-projected with depth (pipeline/representation/hand.py); often only one is in view — touches it
-  (within its bounding radius + ``assoc_margin_m`` of its centre): it may be in the hand. The offsets
+  (within ``assoc_margin_m`` of its model surface): it may be in the hand. The offsets
   (part − each tip seen) and the orientation are frozen then.
 * **follow**: each frame the tracker starts from the pose predicted by the tips seen (mean of tip + offset)
   and locks on whatever of the part is visible; whenever it has the part valid in the hand, the offsets are
@@ -24,7 +24,8 @@ detector does. The fingertip marks stay in view most of the time, so:
   ``confirm_within`` frames is dropped.
 * **end**: the part fits at its old place again before confirmation (the hand only passed over it); the
   fingers open by more than ``release_open_m`` for ``release_frames`` frames (both tips seen; released: the
-  tracker goes on from the pose where the hand let go); or the hand is not seen for ``max_unseen`` frames.
+  tracker goes on from the pose where the hand let go); the hand is not seen for ``max_unseen`` frames; or it
+  has lasted ``max_frames`` (6 s: longer than any transport, a bound on a wrong association).
 
 The prediction is not a measurement: the representation keeps it apart (``carried_*`` fields), never in
 ``poses``/``valid``. Segmentation reads it as the part's pixel trajectory while it is hidden in the hand.
@@ -58,13 +59,14 @@ class HandCarry:
     def __init__(self, K: np.ndarray, assoc_margin_m: float = 0.02, recent_frames: int = 3,
                  release_open_m: float = 0.012, max_unseen: int = 30, search_px: float = 90.0,
                  empty_visible: float = 0.6, empty_depth_fit: float = 0.2, release_frames: int = 3,
-                 confirm_within: int = 30):
+                 confirm_within: int = 30, max_frames: int = 180):
         self.K = np.asarray(K, float)
         self.assoc_margin_m, self.recent_frames = assoc_margin_m, recent_frames
         self.release_open_m, self.max_unseen, self.search_px = release_open_m, max_unseen, search_px
         self.active: dict[str, Carry] = {}
         self.predicted: dict[str, np.ndarray] = {}  # confirmed carries of the last frame: T_cam_part
         self.release_frames, self.confirm_within = release_frames, confirm_within
+        self.max_frames = max_frames  # a safety bound: no transport in a demonstration takes 6 s
         # the resting place counts as seen empty when this much of the part's surface there is unoccluded and the
         # depth image confirms less than empty_depth_fit of it (geometry only: colour contrast is no evidence)
         self.empty_visible, self.empty_depth_fit = empty_visible, empty_depth_fit
@@ -117,6 +119,9 @@ class HandCarry:
         for p, c in list(self.active.items()):
             t = trackers[p]
             c.age += 1
+            if c.age > self.max_frames:
+                del self.active[p]
+                continue
             if not c.confirmed:
                 q, vis, _ = t.evaluate(frame, c.T_origin)
                 if vis >= t.cfg.min_visible and q >= t.cfg.valid_quality and not t.valid:
@@ -143,9 +148,11 @@ class HandCarry:
             T0 = self._last_valid[p]  # where it was last seen (the held pose may have drifted since)
             centre = T0[:3, :3] @ t.model.centre + T0[:3, 3]
             tips = self.tips(rgb, depth_m, G.project(self.K, centre))
-            # a fingertip touching the part: within its radius (a gear's rim) plus a margin
+            # a fingertip touching the part: within assoc_margin_m of its surface (the model's points in the view
+            # nearest to the pose; the mark's centre sits its radius, ~1 cm, off the skin)
+            surface = t.model.surface_pts[t.model.nearest_view(T0)] @ T0[:3, :3].T + T0[:3, 3]
             near = {k: tip for k, tip in tips.items()
-                    if np.linalg.norm(tip - centre) <= t.model.radius + self.assoc_margin_m}
+                    if np.linalg.norm(surface - tip, axis=1).min() <= self.assoc_margin_m}
             if not near:
                 continue
             self.active[p] = Carry(offsets={k: T0[:3, 3] - tip for k, tip in near.items()}, R=T0[:3, :3].copy(),

@@ -21,7 +21,9 @@ class StandIn:
 
     def __init__(self, T):
         self.T, self.T_prev, self.valid, self.quality, self.visible = T.copy(), None, True, 0.9, 0.9
-        self.cfg, self.model = CFG, SimpleNamespace(centre=np.zeros(3), radius=0.01)
+        ring = 0.01 * np.c_[np.cos(np.linspace(0, 6.28, 16)), np.sin(np.linspace(0, 6.28, 16)), np.zeros(16)]
+        self.cfg = CFG
+        self.model = SimpleNamespace(centre=np.zeros(3), radius=0.01, surface_pts=[ring], nearest_view=lambda T: 0)
         self.empty_origin = False
 
     def evaluate(self, frame, T):

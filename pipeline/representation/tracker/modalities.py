@@ -56,6 +56,34 @@ class Frame:
         return self.depth.shape
 
 
+def chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """(…, 3) colours → (…, 2) normalised chromaticity (r, g) / (r + g + b): independent of the intensity, so of
+    the shading and the light's strength."""
+    rgb = np.asarray(rgb, float)
+    return rgb[..., :2] / (rgb.sum(axis=-1, keepdims=True) + 1e-6)
+
+
+def colour_fit(frame: Frame, T: np.ndarray, X: np.ndarray, chroma: np.ndarray, tol: float = 0.06,
+               occlusion_margin: float = 0.004) -> float | None:
+    """Fraction of the model surface points X (body) that are in view at pose T (in the image, depth valid and
+    not nearer by more than ``occlusion_margin``) and whose pixel has the part's chromaticity ``chroma`` (2,)
+    within ``tol``; None when fewer than 5 are in view. Measured on the seed-0 demo: right poses 0.55-0.96 (10th
+    percentile per part), a shaft model locked on the demonstrator's fingers 0.0."""
+    Xc = X @ T[:3, :3].T + T[:3, 3]
+    z = np.maximum(Xc[:, 2], 1e-6)
+    u = np.rint(Xc[:, 0] / z * frame.K[0, 0] + frame.K[0, 2]).astype(int)
+    v = np.rint(Xc[:, 1] / z * frame.K[1, 1] + frame.K[1, 2]).astype(int)
+    h, w = frame.shape
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    u, v, zc = u[ok], v[ok], Xc[ok, 2]
+    zm = frame.depth[v, u]
+    seen = (zm > 0) & (zm > zc - occlusion_margin)
+    if seen.sum() < 5:
+        return None
+    d = np.linalg.norm(chromaticity(frame.rgb[v[seen], u[seen]]) - chroma, axis=1)
+    return float(np.mean(d < tol))
+
+
 def depth_sigma(z: np.ndarray) -> np.ndarray:
     """Axial depth noise (m) of a ToF-like sensor at range z (m): σ0 + k (z − 0.4)² plus 1 mm quantisation
     (datasheet-style model; a different sensor sets other numbers here)."""

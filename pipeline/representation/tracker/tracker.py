@@ -44,6 +44,8 @@ from pipeline.product import load_assembly
 from pipeline.representation.tracker.modalities import (
     ColourHistograms,
     Frame,
+    chromaticity,
+    colour_fit,
     depth_correspondences,
     depth_terms,
     region_correspondences,
@@ -73,6 +75,9 @@ class TrackerConfig:
     valid_quality: float = 0.6  # reported valid at or above
     lost_quality: float = 0.5  # below this (when visible) the part is re-detected
     min_visible: float = 0.3  # fraction of surface points not occluded, else "occluded"
+    # the part's CAD colour (assembly.json) must be seen on at least this fraction of its visible surface, else
+    # the quality is scaled down (0 disables): a shaft model fits any cylinder, the demonstrator's fingers too
+    min_colour_fit: float = 0.25
     yaw_hypotheses_full: int = 12  # parts without rotational symmetry (the baseplate)
     yaw_hypotheses_periodic: int = 4  # gears: within one tooth pitch
 
@@ -93,6 +98,7 @@ class PartTracker:
         self.cfg = config or TrackerConfig()
         self.model = model or load_model(name)
         self.hist = ColourHistograms()
+        self.chroma = chromaticity(np.array(load_assembly().parts[name].rgba[:3]))  # the CAD colour
         self.up_cam = None if up_cam is None else np.asarray(up_cam, float)
         self.T: np.ndarray | None = None
         self.T_prev: np.ndarray | None = None  # pose one frame earlier, when both were valid (motion model)
@@ -157,8 +163,13 @@ class PartTracker:
         visible = dc.n_visible / max(dc.n_projected, 1) if dc.n_projected >= 0.3 * n_pts else 1.0
         q_depth = len(dc.w) / max(dc.n_visible, 1)
         q_region = float(np.clip(rc.contrast, 0.0, 1.0)) if rc is not None else 0.0
+        q = float(np.sqrt(q_depth * q_region))
+        if self.cfg.min_colour_fit > 0:
+            fit = colour_fit(frame, T, m.surface_pts[v], self.chroma)
+            if fit is not None and fit < self.cfg.min_colour_fit:
+                q *= fit / self.cfg.min_colour_fit
         PROFILE["quality"] += time.perf_counter() - t0
-        return float(np.sqrt(q_depth * q_region)), visible, rc
+        return q, visible, rc
 
     def depth_fit(self, frame: Frame, T: np.ndarray) -> tuple[float, float]:
         """(fraction of the visible model surface that the depth image confirms within 5 mm, visible fraction)
