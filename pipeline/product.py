@@ -69,6 +69,13 @@ class AssemblySpec:
             name = spec.reference
         return T
 
+    @property
+    def axles(self) -> frozenset[str]:
+        """Parts that gears are mounted on by their bore (a shaft): whatever goes on one sits on its axis, the
+        +Z axis of its frame. From the mounting tree (a gear's reference other than the baseplate's peg)."""
+        return frozenset(p.reference for p in self.parts.values()
+                         if p.teeth and p.reference and p.reference != "baseplate")
+
     def check_order(self, order: list[str] | tuple[str, ...]) -> None:
         """Raise ``ValueError`` unless ``order`` mounts every non-base part once, each after its
         reference (e.g. a gear before its shaft is refused)."""

@@ -27,10 +27,12 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from pipeline import geometry as G
+from pipeline.product import load_assembly
 
 SETTLE_S = 0.3  # rest window read before the lift and after the release
 SMOOTH_S = 0.2
 SNAP_TILT_DEG = 5.0
+SNAP_LATERAL_M = 0.006  # a part ending this close to an axle's axis was put on it (bore clearance 0.3 mm)
 SUPPORT_TOL_M = 0.003  # tracking error allowance when testing whether O+ rests on a part (tracking ~1 mm)
 
 
@@ -103,14 +105,19 @@ def smooth_pq(Y: np.ndarray, fps: float, window_s: float = SMOOTH_S) -> np.ndarr
     return Y
 
 
-def snap_coaxial(T: np.ndarray) -> tuple[np.ndarray, float]:
-    """(T with its +Z axis set to the reference's +Z when the tilt is small, tilt in degrees)."""
+def snap_coaxial(T: np.ndarray, on_axle: bool = False) -> tuple[np.ndarray, float]:
+    """(T with its +Z axis set to the reference's +Z when the tilt is small, tilt in degrees). ``on_axle``: the
+    reference is an axle (a shaft; ProductSpec.axles), so a bore on it can only sit on its axis: a lateral offset
+    up to SNAP_LATERAL_M is tracker error (seed-0 demo: gear2 read 3.9 mm off shaft2's axis) and is removed."""
     tilt = float(np.degrees(G.axis_tilt(np.eye(3), T[:3, :3])))
     if tilt >= SNAP_TILT_DEG:
         return T.copy(), tilt
     x = T[:3, 0]
     yaw = math.atan2(x[1], x[0])
-    return G.make_T(G.rot_z(yaw), T[:3, 3]), tilt
+    p = T[:3, 3].copy()
+    if on_axle and np.linalg.norm(p[:2]) <= SNAP_LATERAL_M:
+        p[:2] = 0.0
+    return G.make_T(G.rot_z(yaw), p), tilt
 
 
 def one_move_per_part(procs: list, merge_gap_s: float = 2.0) -> list:
@@ -197,8 +204,6 @@ def cad_bounds() -> dict[str, np.ndarray]:
     """CAD bounding box (2, 3) of every part in its own frame (metres), from the meshes in assets/cad."""
     import trimesh
 
-    from pipeline.product import load_assembly
-
     return {n: np.asarray(trimesh.load(p.mesh, force="mesh").bounds, float) for n, p in load_assembly().parts.items()}
 
 
@@ -241,7 +246,7 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     # where it is seen again, resting where it was put (the first frames it is tracked after the release).
     later = b + np.flatnonzero(valid[b:, jt])[:s]
     T_goal_obs = (T_ref_cam @ mean_pose(poses[later, jt])) if len(later) >= 2 else G.pq_to_T(Y[-1])
-    T_goal, tilt = snap_coaxial(T_goal_obs)
+    T_goal, tilt = snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
 
     return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
                       demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal,

@@ -87,6 +87,11 @@ def test_mean_pose_and_coaxial_snap():
     assert G.rotation_distance(snapped[:3, :3], G.rot_z(0.5)) < np.radians(0.1)
     big = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(20)), [0, 0, 0])
     assert np.allclose(snap_coaxial(big)[0], big)  # a real tilt is kept
+    off = G.make_T(G.rot_z(0.5), [0.004, -0.002, 0.01])  # a gear read 4.5 mm off its shaft's axis
+    assert np.allclose(snap_coaxial(off, on_axle=True)[0][:3, 3], [0, 0, 0.01])
+    assert np.allclose(snap_coaxial(off)[0][:3, 3], off[:3, 3])  # not an axle (the baseplate): kept
+    far = G.make_T(np.eye(3), [0.02, 0.0, 0.01])
+    assert np.allclose(snap_coaxial(far, on_axle=True)[0][:3, 3], far[:3, 3])  # too far to be on it: kept
 
 
 def _tips_image(thumb_cam, index_cam, size=(480, 640)):
