@@ -110,12 +110,13 @@ def snap_coaxial(T: np.ndarray, on_axle: bool = False) -> tuple[np.ndarray, floa
     reference is an axle (a shaft; ProductSpec.axles), so a bore on it can only sit on its axis: a lateral offset
     up to SNAP_LATERAL_M is tracker error (seed-0 demo: gear2 read 3.9 mm off shaft2's axis) and is removed."""
     tilt = float(np.degrees(G.axis_tilt(np.eye(3), T[:3, :3])))
-    if tilt >= SNAP_TILT_DEG:
+    p = T[:3, 3].copy()
+    on_it = on_axle and np.linalg.norm(p[:2]) <= SNAP_LATERAL_M  # a bore on an axle cannot tilt either
+    if tilt >= SNAP_TILT_DEG and not on_it:
         return T.copy(), tilt
     x = T[:3, 0]
     yaw = math.atan2(x[1], x[0])
-    p = T[:3, 3].copy()
-    if on_axle and np.linalg.norm(p[:2]) <= SNAP_LATERAL_M:
+    if on_it:
         p[:2] = 0.0
     return G.make_T(G.rot_z(yaw), p), tilt
 
