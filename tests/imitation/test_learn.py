@@ -1,5 +1,6 @@
 """learn's parts on constructed inputs: chain (goal, trajectory, gaps), grasp from fingertip marks, skill file."""
 
+import dataclasses
 import json
 from types import SimpleNamespace
 
@@ -9,7 +10,7 @@ import pytest
 
 from pipeline import geometry as G
 from pipeline.errors import UserError
-from pipeline.imitation.chain import chain_entry, fill_track, mean_pose, snap_coaxial
+from pipeline.imitation.chain import chain_entry, fill_track, mean_pose, one_move_per_part, snap_coaxial
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.learn import check_chain
@@ -203,21 +204,21 @@ def test_reference_refined_in_3d_for_a_gear_stacked_on_a_gear():
     assert [p.reference for p in out] == ["baseplate", "shaft2", "shaft2"]
 
 
+@dataclasses.dataclass(frozen=True)
+class Interval:
+    target: str
+    reference: str
+    i_start: int
+    i_end: int
+    t_start: float
+    t_end: float
+
+
+def mk(target: str, reference: str, a: int, b: int) -> Interval:
+    return Interval(target, reference, a, b, a / FPS, b / FPS)
+
+
 def test_each_part_moves_once_disturbances_merged_or_dropped():
-    import dataclasses
-
-    from pipeline.imitation.chain import one_move_per_part
-
-    @dataclasses.dataclass(frozen=True)
-    class Proc:
-        target: str
-        reference: str
-        i_start: int
-        i_end: int
-        t_start: float
-        t_end: float
-
-    mk = lambda t, r, a, b: Proc(t, r, a, b, a / 30, b / 30)  # noqa: E731
     out = one_move_per_part([mk("shaft1", "baseplate", 0, 90), mk("gear1", "shaft1", 200, 300),
                              mk("shaft1", "gear1", 320, 350),  # the insertion jostles the shaft: merged
                              mk("gear3", "baseplate", 400, 500), mk("shaft1", "gear3", 540, 560)])  # dropped
@@ -254,20 +255,6 @@ def test_support_hidden_after_landing_is_read_from_before():
 
 
 def test_same_part_again_after_a_dropped_disturbance_is_one_procedure():
-    import dataclasses
-
-    from pipeline.imitation.chain import one_move_per_part
-
-    @dataclasses.dataclass(frozen=True)
-    class Proc:
-        target: str
-        reference: str
-        i_start: int
-        i_end: int
-        t_start: float
-        t_end: float
-
-    mk = lambda t, r, a, b: Proc(t, r, a, b, a / 30, b / 30)  # noqa: E731
     # gear1's O⊥ is wrong in the first piece, so the shaft's jostle is not recognised as its reference's
     out = one_move_per_part([mk("shaft1", "baseplate", 0, 90), mk("gear1", "gear0", 631, 679),
                              mk("shaft1", "gear1", 701, 721), mk("gear1", "shaft1", 725, 756),
