@@ -171,6 +171,20 @@ class PartTracker:
         PROFILE["quality"] += time.perf_counter() - t0
         return q, visible, rc
 
+    def feature_fit(self, frame: Frame, T: np.ndarray) -> float:
+        """Fraction of the part's protruding surface points (more than 2 mm above the 90th percentile of the
+        view's point heights along +Z: the baseplate's peg) in view at pose T that the depth confirms within 5 mm;
+        1.0 when none are in view (no evidence either way). At a wrong yaw they land on the flat plate, farther
+        than the model says, and fail."""
+        m = self.model
+        v = m.nearest_view(T)
+        X, N = m.surface_pts[v], m.surface_normals[v]
+        feat = X[:, 2] > np.percentile(X[:, 2], 90) + 0.002
+        if feat.sum() < 3:
+            return 1.0
+        dc = depth_correspondences(frame, T, X[feat], N[feat], 0.005)
+        return len(dc.w) / dc.n_visible if dc.n_visible >= 3 else 1.0
+
     def depth_fit(self, frame: Frame, T: np.ndarray) -> tuple[float, float]:
         """(fraction of the visible model surface that the depth image confirms within 5 mm, visible fraction)
         at pose T: geometry only (the colour contrast can drop for a part that is there)."""
@@ -289,11 +303,11 @@ class PartTracker:
         for yaw, R in hyps:
             T0 = self._box_pose(frame.K, uv, z_med, up_cam, yaw, R)
             T = self.refine(frame, T0, cfg.scales_init, cfg.thresholds_init)
-            q, vis, _ = self.evaluate(frame, T)
-            # × visible: at a wrong yaw the part's real features (the baseplate's peg) stand nearer than the
-            # model's surface there and read as occluders, not as misfits; the quality alone barely drops
-            # (measured: the baseplate turned by 180° scored within the depth noise of the right pose)
-            score = q * vis
+            q, _, _ = self.evaluate(frame, T)
+            # the quality alone barely tells a wrong yaw of a part that is a plate with small features: the
+            # baseplate turned by 180° scored 0.950 vs 0.955 (its outline is symmetric; only the peg is not).
+            # Weight by how well the depth confirms the protruding features.
+            score = q * (0.5 + 0.5 * self.feature_fit(frame, T)) if n_hyp > 1 else q
             if best is None or score > best[0]:
                 best = (score, T)
         self._polish(frame, best[1])
