@@ -14,7 +14,8 @@ physical reason, using only the CAD models and the observed poses:
 * finger line: a parallel gripper's fingers stick out beside the part. The learned finger line is
   turned about the part axis (5° steps, the smallest turn first) until neither finger overlaps a part
   already mounted next to the goal (a gear's pads must not come down on the gear it meshes with),
-  and both the pick and the goal TCP poses have an IK solution.
+  and both the pick and the goal TCP poses have an IK solution; if no turn clears at the learned
+  height, the grasp moves up the part in 3 mm steps (the fingertips then pass over the neighbour).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ PAD_MARGIN_Z_M = 0.001  # and along the axis (the fingertips stop TIP_CLEARANCE_
 OPEN_MARGIN_M = 0.010  # pre-grasp opening beyond the part's width, per side (the part may be ~2 mm off)
 RELEASE_MARGIN_M = 0.004  # opening to release it at the goal, per side (next to mounted neighbours)
 YAW_STEP_RAD = math.radians(5.0)  # gaps beside a mating gear are only ~15° wide for the fingers
+Z_STEP_M = 0.003  # grasp-height steps up the part when no finger line clears at the learned height
 
 
 @dataclass(frozen=True)
@@ -116,9 +118,13 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     y_l = T[:3, 1]
     yaw0 = math.atan2(y_l[1], y_l[0]) if np.linalg.norm(y_l[:2]) > 1e-6 else 0.0
     steps = [0] + [s * k for k in range(1, int(round(math.pi / YAW_STEP_RAD / 2)) + 1) for s in (1, -1)]
-    for k in steps:
+    # the learned height first; then higher up the part, so that the fingertips pass over a mounted neighbour
+    # (shaft1 held where the person held it reaches down beside gear0 on the peg: no finger line clears it)
+    z_hi = max(z_lo, shape.height_m - 0.003)
+    heights = [z_tcp] + [float(z) for z in np.arange(z_tcp + Z_STEP_M, z_hi + 1e-9, Z_STEP_M)]
+    for z_k, k in ((z, k) for z in heights for k in steps):
         yaw = yaw0 + k * YAW_STEP_RAD
-        T_pt = _down_grasp(T, z_tcp, yaw)
+        T_pt = _down_grasp(T, z_k, yaw)
         # clear both closed on the part and opened to release it at the goal
         if not (_fingers_clear(T_pt, width, spec, mounted)
                 and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):

@@ -50,3 +50,19 @@ def test_fingers_are_turned_away_from_the_mating_gear(robot):
     # the finger line now passes gear0 with room for the fingers (their outer faces and half-width)
     d = abs(y[0] * T_goal_gear0[1, 3] - y[1] * T_goal_gear0[0, 3])
     assert d > part_shape("gear0").radius_m - 0.5 * plan.width_m + FINGER_OUT_M
+
+
+def test_grasp_moves_up_a_shaft_when_no_finger_line_clears_the_neighbour(robot):
+    # shaft1 held 28 mm up (as the person did) goes into its hole 50 mm from gear0 on the peg, here observed
+    # 3 mm nearer: the fingers reach down to 13 mm, beside gear0 (top at 20 mm in shaft1's goal frame), and
+    # no finger line clears it (seen in execution with perception)
+    T_goal_gear0 = G.invert(SPEC.T_base_part_mounted("shaft1")) @ SPEC.T_base_part_mounted("gear0")
+    T_goal_gear0[:2, 3] *= 0.047 / np.linalg.norm(T_goal_gear0[:2, 3])
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.002])
+    towards = math.atan2(T_goal_gear0[1, 3], T_goal_gear0[0, 3])
+    plan = plan_grasp("shaft1", _learned(towards, 0.028), G.make_T(np.eye(3), [0.45, 0.2, 0.0]), T_b_goal,
+                      {"gear0": T_goal_gear0}, robot)
+    assert not plan.reason
+    tip = plan.T_part_tcp[2, 3] - robot.spec.fingertip_below_tcp_m
+    assert tip > T_goal_gear0[2, 3] + part_shape("gear0").height_m  # the fingertips pass over gear0
+    assert plan.T_part_tcp[2, 3] <= part_shape("shaft1").height_m - 0.003 + 1e-9  # still on the shaft
