@@ -65,6 +65,13 @@ class ViewpointModel:
         d = cam_in_body / max(np.linalg.norm(cam_in_body), 1e-9)
         return int(np.argmax(self.views @ d))
 
+    def nearest_views(self, T_cam_part: np.ndarray, k: int) -> np.ndarray:
+        """The ``k`` views closest to the direction from the part to the camera (nearest first)."""
+        R, t = T_cam_part[:3, :3], T_cam_part[:3, 3]
+        cam_in_body = -R.T @ t - self.centre
+        d = cam_in_body / max(np.linalg.norm(cam_in_body), 1e-9)
+        return np.argsort(-(self.views @ d))[:k]
+
 
 def _icosphere_dirs(subdivisions: int) -> np.ndarray:
     v = trimesh.creation.icosphere(subdivisions=subdivisions).vertices

@@ -173,17 +173,25 @@ class PartTracker:
 
     def feature_fit(self, frame: Frame, T: np.ndarray) -> float:
         """Fraction of the part's protruding surface points (more than 2 mm above the 90th percentile of the
-        view's point heights along +Z: the baseplate's peg) in view at pose T that the depth confirms within 5 mm;
+        point heights along +Z in the 12 views nearest to the camera's: the baseplate's peg) in view at pose T
+        that the depth confirms within 5 mm;
         1.0 when none are in view (no evidence either way). At a wrong yaw they land on the flat plate, farther
         than the model says, and fail."""
         m = self.model
-        v = m.nearest_view(T)
-        X, N = m.surface_pts[v], m.surface_normals[v]
+        vs = m.nearest_views(T, 12)  # a small feature has a few points per view: pool the neighbouring views
+        X, N = m.surface_pts[vs].reshape(-1, 3), m.surface_normals[vs].reshape(-1, 3)
         feat = X[:, 2] > np.percentile(X[:, 2], 90) + 0.002
         if feat.sum() < 3:
             return 1.0
         dc = depth_correspondences(frame, T, X[feat], N[feat], 0.005)
-        return len(dc.w) / dc.n_visible if dc.n_visible >= 3 else 1.0
+        if dc.n_visible < 3:
+            return 1.0
+        if len(dc.w) == 0:
+            return 0.0
+        # ... and shows the part's own colour there (another part lying where the turned peg would be matched
+        # the depth in one execution layout, seed 1000)
+        colour = colour_fit(frame, np.eye(4), dc.P, self.chroma, occlusion_margin=np.inf)
+        return len(dc.w) / dc.n_visible * (1.0 if colour is None else colour)
 
     def depth_fit(self, frame: Frame, T: np.ndarray) -> tuple[float, float]:
         """(fraction of the visible model surface that the depth image confirms within 5 mm, visible fraction)
@@ -306,7 +314,7 @@ class PartTracker:
             q, _, _ = self.evaluate(frame, T)
             # the quality alone barely tells a wrong yaw of a part that is a plate with small features: the
             # baseplate turned by 180° scored 0.950 vs 0.955 (its outline is symmetric; only the peg is not).
-            # Weight by how well the depth confirms the protruding features.
+            # Weight by how well the depth (and colour) confirms its protruding features: right 0.95, turned 0.05.
             score = q * (0.5 + 0.5 * self.feature_fit(frame, T)) if n_hyp > 1 else q
             if best is None or score > best[0]:
                 best = (score, T)
