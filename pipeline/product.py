@@ -113,6 +113,16 @@ def load_assembly(path: Path | str = CAD_DIR / "assembly.json") -> AssemblySpec:
                         clearances_m=dict(raw["clearances_m"]), gear_module_m=float(raw["gear_module_m"]))
 
 
+def yaw_period(name: str) -> float:
+    """Rotational symmetry of a part about its +Z axis: 2π/teeth for gears, 0 for the axles (shafts:
+    continuous), 2π for the baseplate (none)."""
+    spec = load_assembly()
+    part = spec.parts[name]
+    if part.teeth:
+        return 2 * np.pi / part.teeth
+    return 0.0 if name in spec.axles else 2 * np.pi
+
+
 def meshing_yaw(spec: AssemblySpec, name: str, T_base_mate: np.ndarray) -> float:
     """Yaw (about the baseplate's Z) at which gear ``name`` meshes with its mating gear, given the
     mate's actual pose in the baseplate frame, modulo this gear's tooth pitch 2π/z.

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from pipeline import geometry as G
-from pipeline.product import load_assembly
+from pipeline.product import load_assembly, yaw_period
 
 SETTLE_S = 0.3  # rest window read before the lift and after the release
 SMOOTH_S = 0.2
@@ -208,6 +208,33 @@ def cad_bounds() -> dict[str, np.ndarray]:
     return {n: np.asarray(trimesh.load(p.mesh, force="mesh").bounds, float) for n, p in load_assembly().parts.items()}
 
 
+def _own_yaw(R_from: np.ndarray, R_to: np.ndarray) -> float:
+    """Angle about the part's own +Z that best turns R_from towards R_to (the z-component of R_fromᵀ R_to)."""
+    M = R_from.T @ R_to
+    return math.atan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+
+
+def _nearest_equivalent(T: np.ndarray, R_near: np.ndarray, period: float) -> np.ndarray:
+    """T turned about its own +Z by a multiple of ``period`` (any angle if 0; none if 2π) to be nearest R_near."""
+    if period >= 2 * math.pi - 1e-9:
+        return T
+    phi = _own_yaw(T[:3, :3], R_near)
+    turn = phi if period == 0 else period * round(phi / period)
+    return T @ G.make_T(G.rot_z(turn), np.zeros(3))
+
+
+def unwrap_symmetry(Ts: np.ndarray, period: float) -> np.ndarray:
+    """A pose track (T, 4, 4) of a symmetric part made continuous about its own axis: the tracker may report
+    any of the equivalent poses (a gear's turn by whole tooth pitches, a shaft's any turn), and switches
+    between them; a DMP would learn those jumps as motion (seed-0 demo: shafts turned 178°, gear3 179° within
+    a procedure, and the gripper had to follow: IK failed in transport). Each pose becomes the equivalent
+    nearest the previous one; a shaft's own turn is frozen at the first frame's."""
+    out = np.array(Ts, float, copy=True)
+    for k in range(1, len(out)):
+        out[k] = _nearest_equivalent(out[k], out[k - 1][:3, :3], period)
+    return out
+
+
 def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float,
                 motion: tuple[np.ndarray, np.ndarray] | None = None) -> ChainEntry:
     """Goal and object-centric trajectory for one segmented procedure (``proc``: target, reference, i_start,
@@ -233,7 +260,7 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     seg_ok = traj_known[a0 : b + 1, jt]
     if seg_ok.sum() < 0.3 * (b + 1 - a0):
         raise ChainError(f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure")
-    Ts = fill_track(traj_poses[a0 : b + 1, jt], seg_ok)
+    Ts = unwrap_symmetry(fill_track(traj_poses[a0 : b + 1, jt], seg_ok), yaw_period(proc.target))
     before = slice(a0, a + 1)
     ok_before = valid[before, jt]
     T_rest = mean_pose(poses[before, jt][ok_before]) if ok_before.any() else Ts[0]
@@ -247,6 +274,8 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     # where it is seen again, resting where it was put (the first frames it is tracked after the release).
     later = b + np.flatnonzero(valid[b:, jt])[:s]
     T_goal_obs = (T_ref_cam @ mean_pose(poses[later, jt])) if len(later) >= 2 else G.pq_to_T(Y[-1])
+    # the goal's turn about the part's axis: the symmetric equivalent nearest the trajectory's end
+    T_goal_obs = _nearest_equivalent(T_goal_obs, G.pq_to_T(Y[-1])[:3, :3], yaw_period(proc.target))
     T_goal, tilt = snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
 
     return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,

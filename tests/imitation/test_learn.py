@@ -260,3 +260,24 @@ def test_same_part_again_after_a_dropped_disturbance_is_one_procedure():
                              mk("shaft1", "gear1", 701, 721), mk("gear1", "shaft1", 725, 756),
                              mk("gear1", "shaft1", 900, 950)])  # 4.8 s later: not a continuation, dropped
     assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 631, 756)]
+
+
+def test_symmetric_parts_tracks_are_unwrapped_about_their_axis():
+    from pipeline.imitation.chain import unwrap_symmetry
+
+    rng = np.random.default_rng(4)
+    n = 40
+    tilt = G.axis_angle_to_R([1, 0, 0], np.radians(3))
+    true = [G.make_T(tilt @ G.rot_z(0.01 * k), [0.001 * k, 0, 0]) for k in range(n)]
+    pitch = 2 * np.pi / 20
+    # a gear reported with whole-pitch jumps; a shaft reported at any turn about its axis
+    gear = np.stack([T @ G.make_T(G.rot_z(pitch * rng.integers(-5, 6)), np.zeros(3)) for T in true])
+    shaft = np.stack([T @ G.make_T(G.rot_z(rng.uniform(-np.pi, np.pi)), np.zeros(3)) for T in true])
+    g = unwrap_symmetry(gear, pitch)
+    steps = [G.rotation_distance(g[k - 1][:3, :3], g[k][:3, :3]) for k in range(1, n)]
+    assert max(steps) < 0.02 and np.allclose(g[:, :3, 3], gear[:, :3, 3])
+    s = unwrap_symmetry(shaft, 0.0)
+    assert max(G.rotation_distance(s[0][:3, :3], s[k][:3, :3]) for k in range(n)) < np.radians(4)
+    assert np.allclose(s[:, :3, 2], np.stack(true)[:, :3, 2])  # the axis itself is kept
+    base = unwrap_symmetry(gear, 2 * np.pi)
+    assert np.allclose(base, gear)  # no symmetry: untouched

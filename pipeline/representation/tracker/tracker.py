@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.product import load_assembly
+from pipeline.product import load_assembly, yaw_period  # noqa: F401 (yaw_period: re-exported)
 from pipeline.representation.tracker.modalities import (
     ColourHistograms,
     Frame,
@@ -80,15 +80,6 @@ class TrackerConfig:
     min_colour_fit: float = 0.25
     yaw_hypotheses_full: int = 12  # parts without rotational symmetry (the baseplate)
     yaw_hypotheses_periodic: int = 4  # gears: within one tooth pitch
-
-
-def yaw_period(name: str) -> float:
-    """Rotational symmetry of a part about its +Z axis: 2π/teeth for gears, 0 for shafts (continuous),
-    2π for the baseplate (none)."""
-    spec = load_assembly().parts[name]
-    if spec.teeth:
-        return 2 * np.pi / spec.teeth
-    return 0.0 if name.startswith("shaft") else 2 * np.pi
 
 
 class PartTracker:
