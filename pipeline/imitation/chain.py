@@ -53,6 +53,7 @@ class ChainEntry:
     T_cam_ref: np.ndarray  # (4, 4) O⊥ during the procedure
     goal_tilt_deg: float  # axis tilt of the observed goal before snapping
     filled_frames: int  # frames of O+ interpolated inside the interval
+    orientation_steadied: bool = False  # the demo's orientations were replaced by a slerp (steady_orientation)
 
 
 def mean_pose(Ts: np.ndarray) -> np.ndarray:
@@ -223,6 +224,27 @@ def _nearest_equivalent(T: np.ndarray, R_near: np.ndarray, period: float) -> np.
     return T @ G.make_T(G.rot_z(turn), np.zeros(3))
 
 
+MAX_CARRY_TURN_DEG = 10.0  # a person carries a part onto its mate without turning it more than this off the way
+
+
+def steady_orientation(Y: np.ndarray, max_dev_deg: float = MAX_CARRY_TURN_DEG) -> tuple[np.ndarray, bool]:
+    """(Y, replaced): the demo trajectory (n, 7) with its orientations replaced by the slerp from the first to
+    the last one, in step with the distance travelled, when any of them strays more than ``max_dev_deg`` from
+    that slerp. The part is mostly hidden in the hand then, and its orientation estimate swings (seed-0 demo:
+    shafts 28-35°, gear3 120° within a procedure) while the person (pipeline/sim/demonstrator.py: tilt ≤ 3°)
+    barely turned it; a DMP would make the robot act those swings out."""
+    q = Y[:, 3:]
+    d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(Y[:, :3], axis=0), axis=1))]
+    s = d / d[-1] if d[-1] > 1e-9 else np.linspace(0.0, 1.0, len(Y))
+    ref = G.slerp(q[0], q[-1], s)
+    dev = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(ref * q, axis=1)), 0.0, 1.0)))
+    if dev.max() <= max_dev_deg:
+        return Y, False
+    out = Y.copy()
+    out[:, 3:] = ref
+    return out, True
+
+
 def unwrap_symmetry(Ts: np.ndarray, period: float) -> np.ndarray:
     """A pose track (T, 4, 4) of a symmetric part made continuous about its own axis: the tracker may report
     any of the equivalent poses (a gear's turn by whole tooth pitches, a shaft's any turn), and switches
@@ -269,6 +291,7 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     Ts[: a - a0] = T_rest
     Y = G.T_to_pq(T_ref_cam[None] @ Ts)
     Y = smooth_pq(Y, fps)
+    Y, turned = steady_orientation(Y)
 
     # The goal: O+ at rest just after the release. A part lost while being placed (the hand hides it) is read
     # where it is seen again, resting where it was put (the first frames it is tracked after the release).
@@ -281,4 +304,4 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
                       demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal,
                       T_cam_target_rest=T_rest, T_cam_ref=T_cam_ref, goal_tilt_deg=tilt,
-                      filled_frames=int((~seg_ok).sum()))
+                      filled_frames=int((~seg_ok).sum()), orientation_steadied=turned)

@@ -166,8 +166,8 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
             goal_pose=e.T_ref_target_goal, grasp_pose=grasp.T_target_tcp, grasp_source=grasp.source,
             demo_T=e.demo_T, demo_Y=e.demo_Y, dmp_params=dmp.to_params(),
             grasp_detail={**grasp.detail, "goal_tilt_deg_observed": e.goal_tilt_deg,
-                          "filled_frames": e.filled_frames, "dmp_reproduction_mm": err_mm,
-                          "dmp_reproduction_deg": err_deg}))
+                          "filled_frames": e.filled_frames, "orientation_steadied": e.orientation_steadied,
+                          "dmp_reproduction_mm": err_mm, "dmp_reproduction_deg": err_deg}))
         g = e.T_ref_target_goal[:3, 3] * 1000
         rows.append([k + 1, proc.target, proc.reference, f"{proc.t_start:.2f}", f"{proc.t_end:.2f}",
                      f"{g[0]:+.1f} {g[1]:+.1f} {g[2]:+.1f}", grasp.source, f"{err_mm:.2f}"])
