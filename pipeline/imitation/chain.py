@@ -227,16 +227,18 @@ def _nearest_equivalent(T: np.ndarray, R_near: np.ndarray, period: float) -> np.
 MAX_CARRY_TURN_DEG = 10.0  # a person carries a part onto its mate without turning it more than this off the way
 
 
-def steady_orientation(Y: np.ndarray, max_dev_deg: float = MAX_CARRY_TURN_DEG) -> tuple[np.ndarray, bool]:
+def steady_orientation(Y: np.ndarray, max_dev_deg: float = MAX_CARRY_TURN_DEG,
+                       q_end: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
     """(Y, replaced): the demo trajectory (n, 7) with its orientations replaced by the slerp from the first to
-    the last one, in step with the distance travelled, when any of them strays more than ``max_dev_deg`` from
-    that slerp. The part is mostly hidden in the hand then, and its orientation estimate swings (seed-0 demo:
-    shafts 28-35°, gear3 120° within a procedure) while the person (pipeline/sim/demonstrator.py: tilt ≤ 3°)
-    barely turned it; a DMP would make the robot act those swings out."""
+    the last one (or ``q_end``, the measured goal's), in step with the distance travelled, when any of them
+    strays more than ``max_dev_deg`` from that slerp. The part is mostly hidden in the hand then, and its
+    orientation estimate swings (seed-0 demo: shafts 28-35°, gear3 120° within a procedure) while the person
+    (pipeline/sim/demonstrator.py: tilt ≤ 3°) barely turned it; a DMP would make the robot act them out."""
     q = Y[:, 3:]
+    q_end = q[-1] if q_end is None else np.asarray(q_end, float) * (1.0 if np.dot(q_end, q[-1]) >= 0 else -1.0)
     d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(Y[:, :3], axis=0), axis=1))]
     s = d / d[-1] if d[-1] > 1e-9 else np.linspace(0.0, 1.0, len(Y))
-    ref = G.slerp(q[0], q[-1], s)
+    ref = G.slerp(q[0], q_end, s)
     dev = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(ref * q, axis=1)), 0.0, 1.0)))
     if dev.max() <= max_dev_deg:
         return Y, False
@@ -282,16 +284,16 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     seg_ok = traj_known[a0 : b + 1, jt]
     if seg_ok.sum() < 0.3 * (b + 1 - a0):
         raise ChainError(f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure")
-    Ts = unwrap_symmetry(fill_track(traj_poses[a0 : b + 1, jt], seg_ok), yaw_period(proc.target))
+    Ts = fill_track(traj_poses[a0 : b + 1, jt], seg_ok)
     before = slice(a0, a + 1)
     ok_before = valid[before, jt]
     T_rest = mean_pose(poses[before, jt][ok_before]) if ok_before.any() else Ts[0]
     # Before the rising edge O+ is at rest: its samples there are pure tracker noise, whose second derivative
     # would become a large spurious forcing at the DMP's start (measured: 9 mm reproduction error vs 1.2 mm).
     Ts[: a - a0] = T_rest
+    Ts = unwrap_symmetry(Ts, yaw_period(proc.target))  # from the rest pose on
     Y = G.T_to_pq(T_ref_cam[None] @ Ts)
     Y = smooth_pq(Y, fps)
-    Y, turned = steady_orientation(Y)
 
     # The goal: O+ at rest just after the release. A part lost while being placed (the hand hides it) is read
     # where it is seen again, resting where it was put (the first frames it is tracked after the release).
@@ -300,6 +302,8 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     # the goal's turn about the part's axis: the symmetric equivalent nearest the trajectory's end
     T_goal_obs = _nearest_equivalent(T_goal_obs, G.pq_to_T(Y[-1])[:3, :3], yaw_period(proc.target))
     T_goal, tilt = snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
+    # orientations between the measured rest (start) and the measured goal (end); the hidden part's in between
+    Y, turned = steady_orientation(Y, q_end=G.R_to_quat(T_goal[:3, :3]))
 
     return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
                       demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal,
