@@ -53,6 +53,12 @@ class LearnConfig:
     # Least squares on the paper's basis instead of Eq. (9)'s per-basis LWR: ~50x smaller reproduction error
     # (bench dmp), and execution inserts with tenths-of-a-millimetre clearances. "lwr" gives the paper's.
     regression: str = "lstsq"
+    # Eq. (7) scales an axis' forcing by (g − y0): a demo that starts on the table and ends on the plate has
+    # |Δz| of a few mm, so a robot starting 10 cm up (after its lift) got the demo's 10 cm arc scaled by −33
+    # (an arc 3 m down: IK failed in transport). Axes whose demo |g − y0| is below 2 cm (2 cm → 0.02 rad ≈ 1.1°
+    # for the rotation axes) keep the unscaled forcing (Ude's D_o = I case, dmp.py), as the DMP class already
+    # does below 1 mm.
+    scale_eps: float = 0.02
     grasp_window_s: float = 0.4  # frames within this of t_start are searched for the closed fingertips
     grasp_stride: int = 2
 
@@ -156,7 +162,8 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
         frames = [(*f, rep.poses[i, jt], rep.pixels[i, jt]) for i, f in ((i, rec.frame(i)) for i in idx)
                   if f[0] is not None]
         grasp = grasp_from_demo(frames, K, cad_height_m(proc.target))
-        dmp = CartesianDMP(n_weights=cfg.n_weights, regression=cfg.regression).imitate(e.demo_T, e.demo_Y)
+        dmp = CartesianDMP(n_weights=cfg.n_weights, regression=cfg.regression,
+                           scale_eps=cfg.scale_eps).imitate(e.demo_T, e.demo_Y)
         _, Y_rep = dmp.configure().open_loop(e.demo_T)
         err_mm = 1000 * float(np.linalg.norm(Y_rep[:, :3] - e.demo_Y[:, :3], axis=1).max())
         err_deg = float(np.degrees(np.max([np.linalg.norm(G.quat_error(a, b))
