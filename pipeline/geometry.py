@@ -107,6 +107,18 @@ def rotation_distance(R_a: ArrayLike, R_b: ArrayLike) -> np.ndarray:
     return np.linalg.norm(R_to_rotvec(R_rel), axis=-1)
 
 
+def align_axis(R: ArrayLike, z: ArrayLike) -> np.ndarray:
+    """The rotation nearest R (3, 3) whose +Z column is the unit vector ``z``: R turned by the smallest rotation
+    taking its +Z onto ``z`` (its own turn about the axis kept)."""
+    R = np.asarray(R, dtype=float)
+    z = np.asarray(z, dtype=float) / np.linalg.norm(z)
+    a = np.cross(R[:, 2], z)
+    s, c = np.linalg.norm(a), float(np.clip(R[:, 2] @ z, -1.0, 1.0))
+    if s < 1e-12:
+        return R.copy() if c > 0 else axis_angle_to_R(R[:, 0], np.pi) @ R
+    return axis_angle_to_R(a / s, float(np.arctan2(s, c))) @ R
+
+
 def axis_tilt(R_a: ArrayLike, R_b: ArrayLike, axis: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """Angle (radians) between the ``axis`` of two rotations; ignores rotation about the axis."""
     axis = np.asarray(axis, dtype=float)

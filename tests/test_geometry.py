@@ -128,3 +128,11 @@ def test_depth_to_points_plane():
 def test_pose_vector_round_trip():
     T = random_T(10)
     assert_allclose(G.pq_to_T(G.T_to_pq(T)), T, atol=1e-10)
+
+
+def test_align_axis_turns_the_least():
+    R = G.axis_angle_to_R([1, 0, 0], np.radians(20)) @ G.rot_z(0.7)
+    A = G.align_axis(R, [0, 0, 1])
+    assert_allclose(A[:, 2], [0, 0, 1], atol=1e-12)
+    assert np.isclose(G.rotation_distance(A, R), np.radians(20), atol=1e-9)  # only the tilt removed
+    assert_allclose(G.align_axis(A, [0, 0, 1]), A, atol=1e-12)

@@ -275,6 +275,15 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     if ref_ok.sum() < 3:
         raise ChainError(f"{proc.reference} (O⊥ of {proc.target}) tracked in only {int(ref_ok.sum())} frames")
     T_cam_ref = mean_pose(poses[win, jr][ref_ok])
+    # An axle stands in its hole with 0.2 mm of play: its axis is the baseplate's +Z. The tracker's estimate of a
+    # thin shaft's axis can be off by 20° (seed 0, shaft2 under gear2), which would tilt the whole demo in its
+    # frame (gear2's start read 85 mm below the plate); take the axis from the plate when the plate is seen.
+    if proc.reference in load_assembly().axles and "baseplate" in labels:
+        jb = labels.index("baseplate")
+        plate_ok = valid[win, jb]
+        if plate_ok.sum() >= 3:
+            z = mean_pose(poses[win, jb][plate_ok])[:3, 2]
+            T_cam_ref = G.make_T(G.align_axis(T_cam_ref[:3, :3], z), T_cam_ref[:3, 3])
     T_ref_cam = G.invert(T_cam_ref)
 
     # The rising edge is where the energy crosses the threshold, when O+ already moves; a DMP starts at rest,
