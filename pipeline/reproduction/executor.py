@@ -96,6 +96,8 @@ class Executor:
         self.servo = Servo(self.robot, self.monitor)
         self.events = events  # scenario hooks: events.at(phase, executor)
         self.mounted: list[str] = []  # parts this executor has assembled (it believes)
+        # where it let go of each of them: TCP (forward kinematics) ∘ the part in the hand, T_base_part
+        self.placed: dict[str, np.ndarray] = {}
         self.current = -1  # index of the procedure being run
         self.q_home = np.asarray(self.robot.cfg.q_home, float)
 
@@ -318,6 +320,13 @@ class Executor:
                 for k, o in self._observe(labels, n=cfg.observe_n).items()}
         if P not in seen:
             raise ProcedureFailed(f"{P} not found by the camera")
+        if R not in seen and R in self.placed:
+            # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
+            # again from where it was let go; failing that, that pose is the best knowledge there is
+            again = self._observe([R], hints={R: self.placed[R]}, n=cfg.observe_n)
+            seen[R] = self._ref_pose(R, again[R].T_base_part, True) if R in again else self.placed[R]
+            if R not in again:
+                log.info("%s not seen: using where it was let go", R)
         if R not in seen:
             raise ProcedureFailed(f"{R} not found by the camera")
         g = self._goal(proc, seen[R], seen[P], seen)
@@ -386,6 +395,8 @@ class Executor:
         # ---- release and retreat
         mark("release")
         self._event("release")
+        servo.sync()
+        self.placed[P] = servo.T_cmd @ G.invert(T_P_tcp)
         robot.open(plan.release_width_m)
         servo.sync()
         self.monitor.rebase("retreat")
