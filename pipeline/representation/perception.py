@@ -7,6 +7,7 @@
     >>> per.observe(rgb, depth_m, ["gear0"], hints={"gear0": T_cam_gear_predicted})  # part in the gripper
     >>> per.track(rgb, depth_m)                         # next frames: continue from the last poses
     >>> per.step(rgb, depth_m)                          # replay: track all + re-detect lost/unseen parts
+    >>> per.carried                                     # parts hidden in the demonstrator's hand (carry.py)
 
 ``detect`` is any callable rgb → list of detections with ``label``, ``score`` and ``box``
 (x1, y1, x2, y2); by default the trained YOLOX of ``pipeline.representation.detector``, loaded on
