@@ -260,7 +260,7 @@ def unwrap_symmetry(Ts: np.ndarray, period: float) -> np.ndarray:
 
 
 def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float,
-                motion: tuple[np.ndarray, np.ndarray] | None = None) -> ChainEntry:
+                motion: tuple[np.ndarray, np.ndarray] | None = None, ref_placed_at: int | None = None) -> ChainEntry:
     """Goal and object-centric trajectory for one segmented procedure (``proc``: target, reference, i_start,
     i_end); poses (T, n, 4, 4) camera-from-part, valid (T, n). ``motion`` (poses, known): the same with the
     predictions of a part hidden in the hand filled in (Representation.motion); used for O+'s trajectory
@@ -275,6 +275,20 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     if ref_ok.sum() < 3:
         raise ChainError(f"{proc.reference} (O⊥ of {proc.target}) tracked in only {int(ref_ok.sum())} frames")
     T_cam_ref = mean_pose(poses[win, jr][ref_ok])
+    # A reference placed earlier in this demo (``ref_placed_at``: the end of its own procedure) has not moved on
+    # the plate since; what goes onto it hides it, and its track can drift then (seed 0: shaft2 under gear2 read
+    # 48 mm off, and gear3's goal with it). Its pose on the plate: the consensus (within 3 mm of the median) of
+    # all its valid frames since it was placed, composed with the plate's pose now.
+    if ref_placed_at is not None and "baseplate" in labels and proc.reference != "baseplate":
+        jb = labels.index("baseplate")
+        since = np.arange(min(n_frames, int(ref_placed_at) + s), b + 1)
+        both = since[valid[since, jr] & valid[since, jb]]
+        plate_ok = valid[win, jb]
+        if len(both) >= 5 and plate_ok.sum() >= 3:
+            rel = G.invert(poses[both, jb]) @ poses[both, jr]
+            d = np.linalg.norm(rel[:, :3, 3] - np.median(rel[:, :3, 3], axis=0), axis=1)
+            T_cam_ref = mean_pose(poses[win, jb][plate_ok]) @ mean_pose(rel[d <= 0.003] if (d <= 0.003).sum() >= 3
+                                                                         else rel)
     # An axle stands in its hole with 0.2 mm of play: its axis is the baseplate's +Z. The tracker's estimate of a
     # thin shaft's axis can be off by 20° (seed 0, shaft2 under gear2), which would tilt the whole demo in its
     # frame (gear2's start read 85 mm below the plate); take the axis from the plate when the plate is seen.

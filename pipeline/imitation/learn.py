@@ -150,9 +150,12 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     K = rec.camera.K
     procedures: list[SkillProcedure] = []
     rows = []
+    placed: dict[str, int] = {}  # part → frame its procedure ended
     for k, proc in enumerate(procs):
         try:
-            e = chain_entry(rep.poses, rep.valid, labels, proc, fps, motion=(motion_poses, known))
+            e = chain_entry(rep.poses, rep.valid, labels, proc, fps, motion=(motion_poses, known),
+                            ref_placed_at=placed.get(proc.reference))
+            placed[proc.target] = int(proc.i_end)
         except ChainError as err:
             raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
         jt = labels.index(proc.target)
