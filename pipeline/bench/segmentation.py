@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
-from pipeline.imitation.chain import resolve_chain
-from pipeline.imitation.segmentation import SegmentationError, detect_procedures
+from pipeline.imitation.chain import procedure_chain
+from pipeline.imitation.segmentation import SegmentationError
 from pipeline.io.representation import Representation
 from pipeline.product import ROOT, load_assembly
 from pipeline.scoring_segmentation import LabelledInterval, miou, score_segmentation
@@ -76,14 +76,11 @@ def _gt(demo: Path) -> list[LabelledInterval]:
 
 
 def _ours(rep: Representation, fps: float) -> list[LabelledInterval]:
-    """What ``learn`` does: Algorithm 1, each part moved once, O⊥ checked in 3-D."""
-    labels = [str(x) for x in rep.labels]
+    """What ``learn`` does (chain.procedure_chain): Algorithm 1, each part moved once, O⊥ checked in 3-D."""
     try:
-        motion_px, _, known = rep.motion()
-        seg = detect_procedures(motion_px, known, labels, fps)
+        _, procs = procedure_chain(rep, fps)
     except SegmentationError:
         return []
-    procs = resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
     return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in procs]
 
 

@@ -20,6 +20,7 @@ Everything comes from the tracker's camera-frame poses (representation.npz). Cho
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from pipeline import geometry as G
+from pipeline.imitation.segmentation import detect_procedures
 from pipeline.product import load_assembly, yaw_period
 
 SETTLE_S = 0.3  # rest window read before the lift and after the release
@@ -180,7 +182,7 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
                     cands.add(name)
         # the tightest support wins: a gear's bottom lies in the shaft's box, the plate's box (with its peg)
         # and the box of a gear below it on the same shaft; the shaft is the smallest of them
-        ref = min(cands, key=lambda c: float(np.prod(bounds[c][1] - bounds[c][0]))) if cands else proc.reference
+        ref = min(cands, key=lambda c: box_volume(bounds, c)) if cands else proc.reference
         out.append(dataclasses.replace(proc, reference=ref) if ref != proc.reference else proc)
     return out
 
@@ -193,17 +195,31 @@ def resolve_chain(procs: list, poses: np.ndarray, valid: np.ndarray, labels: lis
     bounds = cad_bounds()
     merged = one_move_per_part(refine_references(procs, poses, valid, labels, fps, bounds))
     again = refine_references(merged, poses, valid, labels, fps, bounds)
-
-    def volume(name: str) -> float:
-        return float(np.prod(bounds[name][1] - bounds[name][0])) if name in bounds else np.inf
-
     # at a merged end the support may be hidden (a gear around it): of the two answers keep the tighter support,
     # the same rule refine_references applies among candidates
-    return [b if volume(b.reference) <= volume(a.reference) else a for a, b in zip(merged, again)]
+    return [b if box_volume(bounds, b.reference) <= box_volume(bounds, a.reference) else a
+            for a, b in zip(merged, again)]
 
 
+def procedure_chain(rep, fps: float, config=None) -> tuple:
+    """(Segmentation, chain) of a Representation: Algorithm 1 on the pixel tracks (with the in-hand predictions,
+    Representation.motion), then :func:`resolve_chain` on the measured poses. What ``learn`` runs and what
+    ``bench segmentation`` scores. Raises SegmentationError."""
+    labels = [str(x) for x in rep.labels]
+    motion_px, _, known = rep.motion()
+    seg = detect_procedures(motion_px, known, labels, fps, config)
+    return seg, resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
+
+
+def box_volume(bounds: dict[str, np.ndarray], name: str) -> float:
+    """Volume (m³) of a part's CAD box (the support rule's measure of tightness); inf when unknown."""
+    return float(np.prod(bounds[name][1] - bounds[name][0])) if name in bounds else np.inf
+
+
+@functools.lru_cache(maxsize=1)
 def cad_bounds() -> dict[str, np.ndarray]:
-    """CAD bounding box (2, 3) of every part in its own frame (metres), from the meshes in assets/cad."""
+    """CAD bounding box (2, 3) of every part in its own frame (metres), from the meshes in assets/cad (cached:
+    treat as read-only)."""
     import trimesh
 
     return {n: np.asarray(trimesh.load(p.mesh, force="mesh").bounds, float) for n, p in load_assembly().parts.items()}

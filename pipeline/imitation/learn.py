@@ -28,10 +28,10 @@ import numpy as np
 
 from pipeline import geometry as G
 from pipeline.errors import UserError
-from pipeline.imitation.chain import ChainError, chain_entry, resolve_chain
+from pipeline.imitation.chain import ChainError, chain_entry, procedure_chain
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
-from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, detect_procedures, plot_energy
+from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, plot_energy
 from pipeline.imitation.skill import Skill, SkillProcedure
 from pipeline.io.atomic import atomic_dir, check_output_dir
 from pipeline.io.recording import Recording
@@ -136,11 +136,10 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     fps = float(rec.camera.fps)
     labels = [str(x) for x in rep.labels]
     try:
-        motion_px, motion_poses, known = rep.motion()  # a part hidden in the hand: its fingertip prediction
-        seg = detect_procedures(motion_px, known, labels, fps, cfg.segmentation)
+        seg, procs = procedure_chain(rep, fps, cfg.segmentation)
     except SegmentationError as e:
         raise UserError(str(e)) from None
-    procs = resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
+    _, motion_poses, known = rep.motion()  # a part hidden in the hand: its fingertip prediction
     by_pixels = {p.target: p.reference for p in seg.procedures}
     for q in procs:
         if by_pixels.get(q.target) != q.reference:

@@ -1,6 +1,7 @@
 """learn's parts on constructed inputs: chain (goal, trajectory, gaps), grasp from fingertip marks, skill file."""
 
 import dataclasses
+import functools
 import json
 from types import SimpleNamespace
 
@@ -10,7 +11,14 @@ import pytest
 
 from pipeline import geometry as G
 from pipeline.errors import UserError
-from pipeline.imitation.chain import chain_entry, fill_track, mean_pose, one_move_per_part, snap_coaxial
+from pipeline.imitation.chain import (
+    chain_entry,
+    fill_track,
+    mean_pose,
+    one_move_per_part,
+    refine_references,
+    snap_coaxial,
+)
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.learn import check_chain
@@ -180,6 +188,16 @@ def test_chain_check_refuses_impossible_chains():
         check_chain([P(f"p{k}", "baseplate") for k in range(7)])
 
 
+@dataclasses.dataclass(frozen=True)
+class Placement:
+    """A procedure as refine_references reads it."""
+
+    target: str
+    reference: str
+    i_start: int = 0
+    i_end: int = 5
+
+
 def test_reference_refined_in_3d_for_a_gear_stacked_on_a_gear():
     """gear3 ends over gear2 on shaft2; by pixels it can land on the baseplate's centre (the bug this pins)."""
     labels = ["baseplate", "shaft2", "gear2", "gear3"]
@@ -189,17 +207,8 @@ def test_reference_refined_in_3d_for_a_gear_stacked_on_a_gear():
     poses[:, 2, :3, 3] = [0.033, 0.012, 0.012]  # gear2 on shaft2
     poses[:, 3, :3, 3] = [0.0335, 0.0118, 0.022]  # gear3 on top of gear2
     valid = np.ones((n, 4), bool)
-    import dataclasses
-
-    @dataclasses.dataclass(frozen=True)
-    class Proc:
-        target: str
-        reference: str
-        i_start: int = 0
-        i_end: int = 5
-
-    from pipeline.imitation.chain import refine_references
-    out = refine_references([Proc("shaft2", "baseplate"), Proc("gear2", "shaft2"), Proc("gear3", "baseplate")],
+    out = refine_references([Placement("shaft2", "baseplate"), Placement("gear2", "shaft2"),
+                             Placement("gear3", "baseplate")],
                             poses, valid, labels, FPS)
     assert [p.reference for p in out] == ["baseplate", "shaft2", "shaft2"]
 
@@ -229,10 +238,6 @@ def test_each_part_moves_once_disturbances_merged_or_dropped():
 def test_support_hidden_after_landing_is_read_from_before():
     """A gear landing around its shaft hides it (the shaft's track goes invalid): the shaft's pose from the
     frames just before the end still identifies it as the support (regression: seed 301, gear1 → baseplate)."""
-    import dataclasses
-
-    from pipeline.imitation.chain import refine_references
-
     labels = ["baseplate", "shaft1", "gear1"]
     n = 60
     poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(3, axis=1)
@@ -240,14 +245,7 @@ def test_support_hidden_after_landing_is_read_from_before():
     poses[:, 2, :3, 3] = [-0.03, 0.01, 0.012]  # gear1 on shaft1 once placed
     valid = np.ones((n, 3), bool)
     valid[30:, 1] = False  # shaft1 hidden from the gear's landing on
-
-    @dataclasses.dataclass(frozen=True)
-    class Proc:
-        target: str
-        reference: str
-        i_start: int = 10
-        i_end: int = 30
-
+    Proc = functools.partial(Placement, i_start=10, i_end=30)
     out = refine_references([Proc("gear1", "baseplate")], poses, valid, labels, FPS)
     assert out[0].reference == "shaft1"
     valid[:, 1] = False  # never seen: no evidence, the segmentation's O⊥ stays

@@ -58,19 +58,19 @@ class ViewpointModel:
     surface_normals: np.ndarray  # (V, Ns, 3)
     vertices: np.ndarray  # (M, 3) mesh vertices (for overlays, ADD-S, boxes)
 
-    def nearest_view(self, T_cam_part: np.ndarray) -> int:
-        """The view whose direction is closest to the direction from the part to the camera."""
+    def _view_cosines(self, T_cam_part: np.ndarray) -> np.ndarray:
+        """(n_views,) cosine between each view direction and the direction from the part to the camera."""
         R, t = T_cam_part[:3, :3], T_cam_part[:3, 3]
         cam_in_body = -R.T @ t - self.centre
-        d = cam_in_body / max(np.linalg.norm(cam_in_body), 1e-9)
-        return int(np.argmax(self.views @ d))
+        return self.views @ (cam_in_body / max(np.linalg.norm(cam_in_body), 1e-9))
+
+    def nearest_view(self, T_cam_part: np.ndarray) -> int:
+        """The view whose direction is closest to the direction from the part to the camera."""
+        return int(np.argmax(self._view_cosines(T_cam_part)))
 
     def nearest_views(self, T_cam_part: np.ndarray, k: int) -> np.ndarray:
         """The ``k`` views closest to the direction from the part to the camera (nearest first)."""
-        R, t = T_cam_part[:3, :3], T_cam_part[:3, 3]
-        cam_in_body = -R.T @ t - self.centre
-        d = cam_in_body / max(np.linalg.norm(cam_in_body), 1e-9)
-        return np.argsort(-(self.views @ d))[:k]
+        return np.argsort(-self._view_cosines(T_cam_part))[:k]
 
 
 def _icosphere_dirs(subdivisions: int) -> np.ndarray:

@@ -145,14 +145,9 @@ class PartTracker:
         t0 = time.perf_counter()
         m = self.model
         v = m.nearest_view(T)
-        dc = depth_correspondences(frame, T, m.surface_pts[v], m.surface_normals[v], 0.005)
+        q_depth, visible = self.depth_fit(frame, T, v)
         rc = region_correspondences(frame, self.hist, T, m.contour_pts[v], m.contour_normals[v],
                                     m.contour_fg_len[v], 1.0)
-        n_pts = len(m.surface_pts[v])
-        # visible = not hidden behind nearer measurements; points off the image or on invalid depth are
-        # not evidence of occlusion (a part that left its pose must read as lost, not as hidden)
-        visible = dc.n_visible / max(dc.n_projected, 1) if dc.n_projected >= 0.3 * n_pts else 1.0
-        q_depth = len(dc.w) / max(dc.n_visible, 1)
         q_region = float(np.clip(rc.contrast, 0.0, 1.0)) if rc is not None else 0.0
         q = float(np.sqrt(q_depth * q_region))
         if self.cfg.min_colour_fit > 0:
@@ -165,8 +160,8 @@ class PartTracker:
     def feature_fit(self, frame: Frame, T: np.ndarray) -> float:
         """Fraction of the part's protruding surface points (more than 2 mm above the 90th percentile of the
         point heights along +Z in the 12 views nearest to the camera's: the baseplate's peg) in view at pose T
-        that the depth confirms within 5 mm;
-        1.0 when none are in view (no evidence either way). At a wrong yaw they land on the flat plate, farther
+        that the depth confirms within 5 mm (and that show the part's colour); 1.0 when none are in view (no
+        evidence either way). At a wrong yaw they land on the flat plate, farther
         than the model says, and fail."""
         m = self.model
         vs = m.nearest_views(T, 12)  # a small feature has a few points per view: pool the neighbouring views
@@ -184,12 +179,15 @@ class PartTracker:
         colour = colour_fit(frame, np.eye(4), dc.P, self.chroma, occlusion_margin=np.inf)
         return len(dc.w) / dc.n_visible * (1.0 if colour is None else colour)
 
-    def depth_fit(self, frame: Frame, T: np.ndarray) -> tuple[float, float]:
+    def depth_fit(self, frame: Frame, T: np.ndarray, view: int | None = None) -> tuple[float, float]:
         """(fraction of the visible model surface that the depth image confirms within 5 mm, visible fraction)
-        at pose T: geometry only (the colour contrast can drop for a part that is there)."""
+        at pose T (``view``: the model view, default the nearest): geometry only (the colour contrast can drop
+        for a part that is there)."""
         m = self.model
-        v = m.nearest_view(T)
+        v = m.nearest_view(T) if view is None else view
         dc = depth_correspondences(frame, T, m.surface_pts[v], m.surface_normals[v], 0.005)
+        # visible = not hidden behind nearer measurements; points off the image or on invalid depth are
+        # not evidence of occlusion (a part that left its pose must read as lost, not as hidden)
         visible = dc.n_visible / max(dc.n_projected, 1) if dc.n_projected >= 0.3 * len(m.surface_pts[v]) else 1.0
         return len(dc.w) / max(dc.n_visible, 1), visible
 
