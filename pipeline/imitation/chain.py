@@ -144,6 +144,28 @@ def one_move_per_part(procs: list, merge_gap_s: float = 2.0) -> list:
     return out
 
 
+def placed_pose(poses: np.ndarray, valid: np.ndarray, labels: list[str], j: int, placed_at: int, until: int,
+                win: slice | np.ndarray, s: int) -> np.ndarray | None:
+    """T_cam_part of part ``j`` placed on the plate by an earlier procedure (ending at frame ``placed_at``), in
+    the frames ``win``: what goes onto it hides it, and its track can drift then (seed 0: shaft2 under gear2 read
+    48 mm off; gear1's support shaft1 read 12 mm off as the gear landed). It has not moved on the plate since:
+    the consensus (within 3 mm of the median) of its plate-relative pose over all its valid frames from the
+    placement (plus a settle window ``s``) to ``until``, composed with the plate's pose in ``win``. None when
+    the plate is not a separate part, or too few frames see both."""
+    labels = list(labels)
+    if "baseplate" not in labels or labels[j] == "baseplate":
+        return None
+    jb = labels.index("baseplate")
+    since = np.arange(min(len(valid), int(placed_at) + s), min(len(valid), int(until) + 1))
+    both = since[valid[since, j] & valid[since, jb]]
+    plate_ok = valid[win, jb]
+    if len(both) < 5 or plate_ok.sum() < 3:
+        return None
+    rel = G.invert(poses[both, jb]) @ poses[both, j]
+    d = np.linalg.norm(rel[:, :3, 3] - np.median(rel[:, :3, 3], axis=0), axis=1)
+    return mean_pose(poses[win, jb][plate_ok]) @ mean_pose(rel[d <= 0.003] if (d <= 0.003).sum() >= 3 else rel)
+
+
 def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float,
                       bounds: dict[str, np.ndarray] | None = None, tol_m: float = SUPPORT_TOL_M) -> list:
     """O⊥ checked in 3-D (beyond the paper's step 11, which reads pixel energies only).
@@ -176,7 +198,13 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
                 ok = ok[np.argsort(np.abs(ok - int(proc.i_end)), kind="stable")[:s]]
                 if j == jt or not len(ok) or name not in bounds:
                     continue
-                x = G.transform_points(G.invert(mean_pose(poses[ok, j])), p_t)
+                T_cand = mean_pose(poses[ok, j])
+                # a part placed by an earlier procedure: its consensus pose on the plate (placed_pose)
+                placed = [int(q.i_end) for q in procs if q.target == name and int(q.i_end) <= int(proc.i_start)]
+                if placed:
+                    T_placed = placed_pose(poses, valid, labels, j, max(placed), int(proc.i_end), ok, 0)
+                    T_cand = T_placed if T_placed is not None else T_cand
+                x = G.transform_points(G.invert(T_cand), p_t)
                 lo, hi = bounds[name]
                 if np.all(x >= lo - tol_m) and np.all(x <= hi + tol_m):
                     cands.add(name)
@@ -295,16 +323,9 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     # the plate since; what goes onto it hides it, and its track can drift then (seed 0: shaft2 under gear2 read
     # 48 mm off, and gear3's goal with it). Its pose on the plate: the consensus (within 3 mm of the median) of
     # all its valid frames since it was placed, composed with the plate's pose now.
-    if ref_placed_at is not None and "baseplate" in labels and proc.reference != "baseplate":
-        jb = labels.index("baseplate")
-        since = np.arange(min(n_frames, int(ref_placed_at) + s), b + 1)
-        both = since[valid[since, jr] & valid[since, jb]]
-        plate_ok = valid[win, jb]
-        if len(both) >= 5 and plate_ok.sum() >= 3:
-            rel = G.invert(poses[both, jb]) @ poses[both, jr]
-            d = np.linalg.norm(rel[:, :3, 3] - np.median(rel[:, :3, 3], axis=0), axis=1)
-            T_cam_ref = mean_pose(poses[win, jb][plate_ok]) @ mean_pose(rel[d <= 0.003] if (d <= 0.003).sum() >= 3
-                                                                         else rel)
+    if ref_placed_at is not None:
+        T_placed = placed_pose(poses, valid, labels, jr, ref_placed_at, b, win, s)
+        T_cam_ref = T_placed if T_placed is not None else T_cam_ref
     # An axle stands in its hole with 0.2 mm of play: its axis is the baseplate's +Z. The tracker's estimate of a
     # thin shaft's axis can be off by 20° (seed 0, shaft2 under gear2), which would tilt the whole demo in its
     # frame (gear2's start read 85 mm below the plate); take the axis from the plate when the plate is seen.

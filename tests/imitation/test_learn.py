@@ -252,6 +252,25 @@ def test_support_hidden_after_landing_is_read_from_before():
     assert refine_references([Proc("gear1", "baseplate")], poses, valid, labels, FPS)[0].reference == "baseplate"
 
 
+def test_support_placed_earlier_is_read_from_its_consensus_on_the_plate():
+    """A shaft placed by an earlier procedure whose track drifts as a gear lands on it (the gear hides it; demo
+    seed 0: shaft1 read 12 mm off): its pose on the plate since its placement still makes it the support."""
+    labels = ["baseplate", "shaft1", "gear1"]
+    n = 120
+    poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(3, axis=1)
+    poses[:, 1, :3, 3] = [-0.03, 0.01, 0.002]  # shaft1 in its hole from frame 20 on
+    poses[:20, 1, :3, 3] = [0.10, 0.05, 0.0]  # … on the table before
+    poses[:, 2, :3, 3] = [0.12, -0.05, 0.0]
+    poses[95:, 2, :3, 3] = [-0.03, 0.01, 0.012]  # gear1 on shaft1 once placed
+    poses[80:, 1, :3, 3] += [0.0, -0.0125, -0.016]  # the shaft's track drifts as the gear comes down over it
+    valid = np.ones((n, 3), bool)
+    procs = [Placement("shaft1", "baseplate", 5, 20), Placement("gear1", "baseplate", 70, 95)]
+    out = refine_references(procs, poses, valid, labels, FPS)
+    assert [p.reference for p in out] == ["baseplate", "shaft1"]
+    # without the shaft's own placement in the chain there is no consensus to read: the drifted track misses
+    assert refine_references(procs[1:], poses, valid, labels, FPS)[0].reference == "baseplate"
+
+
 def test_same_part_again_after_a_dropped_disturbance_is_one_procedure():
     # gear1's O⊥ is wrong in the first piece, so the shaft's jostle is not recognised as its reference's
     out = one_move_per_part([mk("shaft1", "baseplate", 0, 90), mk("gear1", "gear0", 631, 679),
