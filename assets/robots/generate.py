@@ -20,7 +20,7 @@ The gripper (modelled on a Robotiq 2F-140 on an FT-300 sensor):
     joint force/torque sensor on it is the wrist F/T sensor (sensor frame = flange frame).
   * two prismatic fingers sliding along ±Y of the flange, joint value = distance of the pad's
     inner face from the centre line, 0 … 70 mm each (140 mm stroke); pads are boxes with
-    lateral friction 1.5.
+    lateral friction 1.5 and spinning (torsional) friction 0.01 m (see PAD_SPINNING_FRICTION).
   * ``tcp``: a fixed frame between the pad centres, approach direction +Z, fingers close along Y.
 
 ``ur5_2f140.json`` carries the same numbers for pipeline/sim/robot.py (DH, limits, T_flange_tcp,
@@ -65,6 +65,12 @@ FINGER_Z = SENSOR_H + BODY[2]  # finger joints sit at the bottom face of the bod
 FINGER = (0.030, 0.012, 0.065)  # x, y thickness, z length (the finger behind its pad)
 PAD = (0.022, 0.006, 0.030)  # x width, y thickness, z height; inner face at the joint value
 PAD_FRICTION = 1.5
+# Torsional friction of a pad's contact patch about its normal. Bullet models a contact as points: a pad
+# touching gear teeth tips let a held gear pivot about the closing axis at 0.3 N on its rim (measured: a gear
+# landing tooth-on-tooth on its mate tilted 6.6° in the hand and was let go tilted). A real silicone pad on a
+# 10 mm rim has a patch of ~10 × 3 mm: torque ≈ μ·F·(patch size) ≈ 1 · 20 N · 3 mm = 0.06 N·m per pad. Bullet
+# combines spinning frictions as s_a·μ_b + μ_a·s_b, so 0.01 m on the pad against a part's μ 0.3 gives 3 mm.
+PAD_SPINNING_FRICTION = 0.01
 FINGER_STROKE = 0.070  # per finger: 0 (closed, pads touch) … 70 mm
 FINGER_VELOCITY = 0.10  # m/s per finger (2F-140: up to 250 mm/s closing)
 FINGER_EFFORT = 125.0  # N (2F-140: 10-125 N grip force)
@@ -125,11 +131,13 @@ def _geometry_xml(s: dict) -> str:
     return f'<box size="{_vec(s["size"])}"/>'
 
 
-def _link_xml(name: str, shapes: list[dict], mass: float, friction: float | None = None) -> str:
+def _link_xml(name: str, shapes: list[dict], mass: float, friction: float | None = None,
+              spinning: float | None = None) -> str:
     com, inertia = _inertial(shapes, mass)
     lines = [f'  <link name="{name}">']
     if friction is not None:
-        lines.append(f'    <contact><lateral_friction value="{_f(friction)}"/></contact>')
+        spin = f'<spinning_friction value="{_f(spinning)}"/>' if spinning is not None else ""
+        lines.append(f'    <contact><lateral_friction value="{_f(friction)}"/>{spin}</contact>')
     lines.append("    <inertial>")
     lines.append(f'      <origin xyz="{_vec(com)}" rpy="0 0 0"/>')
     lines.append(f'      <mass value="{_f(mass)}"/>')
@@ -217,7 +225,8 @@ def urdf_text() -> str:
         parts.append(_joint_xml(f"finger_{side}_joint", "prismatic", "gripper_base", f"finger_{side}",
                                 (0, 0, FINGER_Z), (0, 0, yaw), (0, 1, 0),
                                 (0.0, FINGER_STROKE, FINGER_EFFORT, FINGER_VELOCITY)))
-        parts.append(_link_xml(f"finger_{side}", _finger_shapes(), FINGER_MASS, friction=PAD_FRICTION))
+        parts.append(_link_xml(f"finger_{side}", _finger_shapes(), FINGER_MASS, friction=PAD_FRICTION,
+                                spinning=PAD_SPINNING_FRICTION))
     parts.append(_joint_xml("tcp_joint", "fixed", "gripper_base", "tcp", (0, 0, TCP_Z)))
     parts.append('  <link name="tcp"><inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/>'
                  '<inertia ixx="1e-8" ixy="0" ixz="0" iyy="1e-8" iyz="0" izz="1e-8"/></inertial></link>')
@@ -248,6 +257,7 @@ def spec_dict() -> dict:
         "finger_effort_n": FINGER_EFFORT,
         "pad_size_m": list(PAD),
         "pad_friction": PAD_FRICTION,
+        "pad_spinning_friction_m": PAD_SPINNING_FRICTION,
         "fingertip_below_tcp_m": PAD[2] / 2,
         "gripper_body_bottom_above_tcp_m": TCP_Z - FINGER_Z,
     }

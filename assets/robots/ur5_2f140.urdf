@@ -139,7 +139,7 @@
     <dynamics damping="0" friction="0"/>
   </joint>
   <link name="finger_left">
-    <contact><lateral_friction value="1.5"/></contact>
+    <contact><lateral_friction value="1.5"/><spinning_friction value="0.01"/></contact>
     <inertial>
       <origin xyz="0 0.010697368 0.035032895" rpy="0 0 0"/>
       <mass value="0.08"/>
@@ -158,7 +158,7 @@
     <dynamics damping="0" friction="0"/>
   </joint>
   <link name="finger_right">
-    <contact><lateral_friction value="1.5"/></contact>
+    <contact><lateral_friction value="1.5"/><spinning_friction value="0.01"/></contact>
     <inertial>
       <origin xyz="0 0.010697368 0.035032895" rpy="0 0 0"/>
       <mass value="0.08"/>

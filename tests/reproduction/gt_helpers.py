@@ -22,8 +22,9 @@ class GroundTruthObserver:
     frame (a calibration-like error that the same-frame relative pose largely cancels)."""
 
     def __init__(self, cell, sigma_m: float = 0.0, sigma_rad: float = 0.0, seed: int = 0, bias=None,
-                 bias_for: set | None = None):
+                 bias_for: set | None = None, yaw_bias: dict[str, float] | None = None):
         self.cell, self.sigma_m, self.sigma_rad = cell, sigma_m, sigma_rad
+        self.yaw_bias = yaw_bias or {}  # part → a fixed turn (rad) about its own axis (a misread tooth phase)
         self.rng = np.random.default_rng(seed)
         self.bias = np.zeros(3) if bias is None else np.asarray(bias, float)
         self.bias_for = bias_for
@@ -38,7 +39,8 @@ class GroundTruthObserver:
                 continue
             T = T_base_world @ self.cell.T_world(k)
             dR = G.rotvec_to_R(self.rng.normal(0.0, self.sigma_rad, 3))
-            T = G.make_T(dR @ T[:3, :3], T[:3, 3] + self.rng.normal(0.0, self.sigma_m, 3))
+            T = G.make_T(dR @ T[:3, :3] @ G.rot_z(self.yaw_bias.get(k, 0.0)),
+                         T[:3, 3] + self.rng.normal(0.0, self.sigma_m, 3))
             if self.bias_for is None or k in self.bias_for:
                 T[:3, 3] += self.bias
             out[k] = Observation(k, T, 1.0)

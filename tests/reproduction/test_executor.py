@@ -97,6 +97,33 @@ def test_obstacle_on_the_planned_path_triggers_the_10N_reaction(cell):
     np.testing.assert_allclose(f_fast, cell.robot.ft_reading()[0], atol=1e-9)  # the fast reading is the robot's
 
 
+def test_gear_landing_tooth_on_tooth_finds_the_phase_and_seats():
+    """The mate's tooth phase misread by half a tooth: gear2 lands with its teeth on gear1's. The held gear must
+    not pivot in the pads (regression: it tilted 6.6° and was let go on the mate's teeth, +5 mm); the tooth-phase
+    search turns it until it drops, and it seats."""
+    from gt_helpers import SPEC, mounted_layout
+
+    c = Cell(CellConfig(robot=RobotConfig(control_hz=120.0),
+                        camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)))
+    try:
+        c.add_part("baseplate", T_PLATE, fixed=True)
+        for k, T in mounted_layout(["gear0", "shaft1", "gear1", "shaft2"], T_PLATE).items():
+            allow_sleep(c, c.add_part(k, T))
+        allow_sleep(c, c.add_part("gear2", G.make_T(G.rot_z(0.7), [0.40, 0.25, 0.0003])))
+        c.step(60)
+        obs = GroundTruthObserver(c, 0.0003, math.radians(0.3), seed=1,
+                                  yaw_bias={"gear1": math.pi / SPEC.parts["gear1"].teeth})
+        ex = Executor(c, obs, synthetic_skill(["gear2"]), ExecConfig())
+        ex.mounted = ["gear0", "shaft1", "gear1", "shaft2"]
+        out = ex.run_procedure(0)
+        c.step_seconds(1.0)
+        score = score_procedure(c, "gear2", "shaft2")
+        assert out.status == "released" and not out.collision, out
+        assert score.success, score
+    finally:
+        c.close()
+
+
 @pytest.mark.slow
 def test_shaft_insertion_with_the_cad_tracker_in_the_loop(tmp_path):
     # Perception in the loop: the real CAD tracker on rendered RGB-D (boxes from the segmentation mask,
