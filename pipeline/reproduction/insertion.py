@@ -21,7 +21,10 @@ control period (an admittance law on the tared wrist force, in the base frame):
   a gear whose teeth land on its mate's teeth turns slowly about its axis by up to half a tooth pitch
   each way until it drops; any part then tries a small lateral spiral; a part that is still stuck but
   already engaged (its bore on the shaft) is let go (``released_engaged``) and gravity finishes;
-* seated when the measured TCP is within ``seat_tol_m`` of the seat along the axis.
+* seated when the measured TCP is within ``seat_tol_m`` of the seat along the axis and the part presses on
+  something; without contact it goes on down, up to ``overtravel_m`` past the expected seat: the depth is
+  found by force, the learned goal gives the axis (a shaft standing in its hole shows only its upper part; its
+  height along the axis read from the demo was 5-10 mm high, measured on demos 0 and 501).
 
 The collision check stays on throughout with the same 10 N threshold; insertion contact forces are
 regulated to ``push_n`` = 3 N (2 N while searching), so no separate contact budget is needed; contact
@@ -66,6 +69,7 @@ class InsertConfig:
     spiral_s: float = 4.0
     timeout_s: float = 20.0
     press_s: float = 0.3  # hold the push this long once seated
+    overtravel_m: float = 0.012  # how far below the expected seat it may look for the bottom (see the docstring)
 
 
 @dataclass
@@ -131,8 +135,10 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
         f_lat = f_filt - f_ax * a  # a chamfer pushes the part towards the axis: comply along it
         peak = max(peak, monitor.last_delta_n)
         h_meas = float((servo.T_measured()[:3, 3] - T_seat[:3, 3]) @ a)
-        if h_meas <= cfg.seat_tol_m:
-            status = "seated"
+        if h_meas <= cfg.seat_tol_m and (f_ax > cfg.touch_n or h_meas <= -cfg.overtravel_m):
+            # on the seat and pressing on it; or as deep as it may go without meeting anything (deep in the
+            # hole or on the shaft: let go, gravity finishes)
+            status = "seated" if f_ax > cfg.touch_n else "released_engaged"
             break
         if release_below_m is not None and h_meas < release_below_m:
             status = "released_engaged"
@@ -178,7 +184,7 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
         # until the lateral admittance has relieved it, and backs off if it grows.
         if n_lat > cfg.lateral_hold_n:
             v_ax = max(v_ax, 0.0) if n_lat < 2 * cfg.lateral_hold_n else cfg.slow_speed_m_s
-        h = max(h + v_ax * dt, -0.001)  # never command more than 1 mm below the seat
+        h = max(h + v_ax * dt, -cfg.overtravel_m - 0.001)
         # lateral admittance
         # Full lateral admittance where the chamfers guide (around the first contact); inside the bore the
         # bore guides the part and a stiff loop only chatters against it (measured: growing 10-20 N
@@ -222,7 +228,8 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
     if status in ("seated", "bottomed"):  # press home briefly
         for _ in range(int(cfg.press_s / dt)):
             f_ax = float(monitor.force_base() @ a)
-            h = max(h - float(np.clip(cfg.k_axial_m_s_n * (cfg.push_n - f_ax), -0.003, 0.003)) * dt, -0.001)
+            h = max(h - float(np.clip(cfg.k_axial_m_s_n * (cfg.push_n - f_ax), -0.003, 0.003)) * dt,
+                    -cfg.overtravel_m - 0.001)
             if servo.tick(_pose(T_seat, a, p_axis_base, h, offset, yaw)) == COLLISION:
                 status = COLLISION
                 break

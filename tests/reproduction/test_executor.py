@@ -66,6 +66,22 @@ def test_shaft_is_inserted_into_its_hole_from_1mm_observations(cell, seed):
     assert not out.collision and out.peak_force_n < 10.0  # insertion forces stay below the collision threshold
 
 
+def test_shaft_goal_read_high_is_found_by_force(cell):
+    """A shaft standing in its hole shows only its upper part: its learned goal height can be ~10 mm high (demo
+    501: shaft2 +9.8 mm). The insertion finds the bottom by force below the expected seat and seats it."""
+    ex = _executor(cell, sigma_m=0.0003, sigma_deg=0.3, seed=2)
+    proc = ex.skill.procedures[0]
+    proc.goal_pose = proc.goal_pose @ G.make_T(np.eye(3), [0.0, 0.0, 0.009])  # beyond the 4 mm CAD snap
+    out = ex.run_procedure(0)
+    cell.step_seconds(1.0)
+    score = score_procedure(cell, "shaft1", "baseplate")
+    assert out.status == "released" and out.insert_status == "seated", out
+    assert score.success and abs(score.height_mm) < 1.0, score
+    # let go at the bottom, not dropped from the learned height: where it believes it let go is where it is
+    T_true = G.invert(cell.robot.T_world_base) @ cell.T_world("shaft1")
+    assert abs(ex.placed["shaft1"][2, 3] - T_true[2, 3]) < 0.0015
+
+
 class _ObstacleOnThePath:
     """When the transport starts (part in hand), a fixed column appears halfway between the part and its goal."""
 
