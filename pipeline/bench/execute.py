@@ -2,6 +2,7 @@
 
     $ python cli.py bench execute --json runs/bench/execute.json
     $ EXEC_BENCH_CASES=2 python cli.py bench execute --json runs/bench/execute_small.json   # fewer cases
+    $ EXEC_BENCH_WORKERS=4 python cli.py bench execute --json …   # cases in parallel (default: 2 processes)
 
 Protocol: one default demonstration (seed 501, never used while developing) is recorded, replayed and
 learned once (cached under runs/bench_cache/execute/); the skill is then executed with perception in the
@@ -22,6 +23,7 @@ CASES = {"general": 8, "clutter": 6, "interference": 6}
 if os.environ.get("EXEC_BENCH_CASES"):
     CASES = {k: int(os.environ["EXEC_BENCH_CASES"]) for k in CASES}
 SEED0 = {"general": 7000, "clutter": 7100, "interference": 7200}
+WORKERS = int(os.environ.get("EXEC_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
 
 
 def _skill(seed: int):
@@ -39,33 +41,48 @@ def _skill(seed: int):
     return skill
 
 
-def run(seed: int = 0) -> dict:
+def _case(job: tuple) -> dict:
+    """One (mode, scenario, case seed) in a worker process: its own output folder, one thread."""
+    import torch
+
     from pipeline.reproduction.batch import run_execute
 
+    torch.set_num_threads(1)
+    skill, mode, scenario, case_seed = job
+    rep = run_execute(skill, CACHE / f"exec_{mode}_{scenario}" / f"seed{case_seed}", cases=1, seed=case_seed,
+                      scenario=scenario, open_loop=(mode == "open_loop"), force=True)
+    (c,) = rep.cases
+    return {"mode": mode, "scenario": scenario, "seed": c.seed, "wall_s": round(c.wall_s, 1),
+            "success": [p.success for p in c.procedures], "collision": [p.collision for p in c.procedures],
+            "reasons": [f"{p.target}: {p.reason}" for p in c.procedures if not p.success]}
+
+
+def run(seed: int = 0) -> dict:
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
     skill = _skill(seed)
-    result: dict = {"skill": str(skill), "scenarios": {}, "per_case": []}
-    for mode, open_loop in (("closed_loop", False), ("open_loop", True)):
-        n_proc = n_ok = n_cases = n_coll = 0
-        for scenario, n in CASES.items():
-            rep = run_execute(skill, CACHE / f"exec_{mode}_{scenario}", cases=n, seed=SEED0[scenario] + 10 * seed,
-                              scenario=scenario, open_loop=open_loop, force=True)
-            procs = rep.procedures
-            ok = sum(p.success for p in procs)
-            coll = sum(p.collision for p in procs)
-            result["scenarios"].setdefault(scenario, {})[mode] = {
-                "cases": n, "procedures": len(procs), "successes": ok,
-                "success_rate": ok / len(procs) if procs else 0.0, "collisions_detected": coll}
-            for c in rep.cases:
-                result["per_case"].append({"mode": mode, "scenario": scenario, "seed": c.seed,
-                                           "success": [p.success for p in c.procedures],
-                                           "reasons": [p.reason for p in c.procedures if not p.success]})
-            n_proc, n_ok, n_cases, n_coll = n_proc + len(procs), n_ok + ok, n_cases + n, n_coll + coll
-        result[mode] = {"cases": n_cases, "procedures": n_proc, "success_rate": n_ok / n_proc if n_proc else 0.0,
-                        "collisions_detected": n_coll}
-    result["cases"] = result["closed_loop"]["cases"]
-    result["procedures"] = result["closed_loop"]["procedures"]
-    result["success_rate"] = result["closed_loop"]["success_rate"]
-    result["collisions_detected"] = result["closed_loop"]["collisions_detected"]
+    jobs = [(skill, mode, scenario, SEED0[scenario] + 10 * seed + k)
+            for mode in ("closed_loop", "open_loop") for scenario, n in CASES.items() for k in range(n)]
+    # Cases are independent (a fresh seeded cell each); WORKERS processes run them side by side (one core each).
+    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+        per_case = list(tqdm(pool.map(_case, jobs), total=len(jobs), desc="execute cases", unit="case"))
+    result: dict = {"skill": str(skill), "workers": WORKERS, "scenarios": {}, "per_case": per_case}
+    for mode in ("closed_loop", "open_loop"):
+        tot = {"cases": 0, "procedures": 0, "successes": 0, "collisions_detected": 0}
+        for scenario in CASES:
+            cs = [c for c in per_case if c["mode"] == mode and c["scenario"] == scenario]
+            r = {"cases": len(cs), "procedures": sum(len(c["success"]) for c in cs),
+                 "successes": sum(sum(c["success"]) for c in cs),
+                 "collisions_detected": sum(sum(c["collision"]) for c in cs)}
+            r["success_rate"] = r["successes"] / r["procedures"] if r["procedures"] else 0.0
+            result["scenarios"].setdefault(scenario, {})[mode] = r
+            tot = {k: tot[k] + r[k] for k in tot}
+        result[mode] = {**tot, "success_rate": tot["successes"] / tot["procedures"] if tot["procedures"] else 0.0}
+    for k in ("cases", "procedures", "success_rate", "collisions_detected"):
+        result[k] = result["closed_loop"][k]
     return result
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline import geometry as G
 from pipeline.product import load_assembly, meshing_yaw, nearest_congruent
-from pipeline.reproduction.grasp import part_shape, part_vertices, plan_grasp
+from pipeline.reproduction.grasp import part_shape, part_vertices, plan_grasp, surface_beside
 from pipeline.reproduction.insertion import InsertConfig, insert
 from pipeline.reproduction.motion import COLLISION, OK, Servo
 from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_axis, snap_upright
@@ -139,10 +139,15 @@ class Executor:
         hold it that way), so a tilt error of the estimate does not swing the part's position."""
         T_tcp_part = snap_axis(G.invert(T_b_tcp) @ T_b_part, np.array([0.0, 0.0, -1.0]),
                                math.radians(self.cfg.upright_prior_deg))
-        if self.cfg.jaw_centring:
-            # The symmetric jaws centre a round part between the pads: along the closing axis (Y_tcp) its
-            # axis is at 0 (measured < 0.2 mm, tests/sim/test_robot.py); only the other two directions can slip.
-            T_tcp_part[1, 3] = 0.0
+        return self._jaw_centred(G.invert(T_tcp_part))
+
+    def _jaw_centred(self, T_part_tcp: np.ndarray) -> np.ndarray:
+        """The symmetric jaws centre a round part between the pads: along the closing axis (Y_tcp) its axis is at
+        0 (measured < 0.2 mm, tests/sim/test_robot.py); only the other two directions can slip."""
+        if not self.cfg.jaw_centring:
+            return T_part_tcp
+        T_tcp_part = G.invert(T_part_tcp)
+        T_tcp_part[1, 3] = 0.0
         return G.invert(T_tcp_part)
 
     def _react(self) -> str:
@@ -259,7 +264,7 @@ class Executor:
             T_b_part = seen[P]
             T_b_goal = seen[R] @ g
             plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
-                              robot)
+                              robot, floor_m=surface_beside(R, g, P))
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
             T_grasp = T_b_part @ plan.T_part_tcp
@@ -337,7 +342,7 @@ class Executor:
         mark("transport")
         # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
         T_tcp = servo.T_measured()
-        T_P_tcp = plan.T_part_tcp.copy()
+        T_P_tcp = self._jaw_centred(plan.T_part_tcp)  # until seen in the hand
         T_b_ref = seen[R]
         if cfg.closed_loop:
             hint = {P: T_tcp @ G.invert(plan.T_part_tcp)}

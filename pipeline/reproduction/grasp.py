@@ -7,9 +7,11 @@ The learned grasp gives where the person held the part. Three things are adjuste
 physical reason, using only the CAD models and the observed poses:
 
 * approach: exactly along the part's assembly axis from above (TCP +Z = −Z of the part), as the
-  paper's robot grasps;
+  paper's robot grasps, with the TCP on the part's axis (round parts; see ``_down_grasp``);
 * height: the 2F-140's pads reach ``fingertip_below_tcp_m`` (15 mm) below the TCP, so the TCP is
   raised until the fingertips stay 2 mm above the part's bottom face (they would hit the table) and
+  above the reference's surface beside the part at the goal (a shaft goes 10 mm into its hole: a grasp
+  held halfway up it put the fingertips into the plate, 65 N; ``floor_m``, from ``surface_beside``), and
   kept below the top;
 * finger line: a parallel gripper's fingers stick out beside the part. The learned finger line is
   turned about the part axis (5° steps, the smallest turn first) until neither finger overlaps a part
@@ -68,12 +70,17 @@ class GraspPlan:
     reason: str = ""  # why no plan ("" if fine)
 
 
-def _down_grasp(T_part_tcp: np.ndarray, z_tcp: float, yaw: float) -> np.ndarray:
-    """TCP at (x, y, z_tcp) in the part frame, approach −Z_part, fingers (Y_tcp) at angle ``yaw`` in the part's XY."""
+def _down_grasp(z_tcp: float, yaw: float) -> np.ndarray:
+    """TCP on the part's axis at height z_tcp, approach −Z_part, fingers (Y_tcp) at angle ``yaw`` in the part's XY.
+
+    All our parts are round about their axis: the learned grasp point's offset from the axis (the midpoint of
+    the demonstrator's fingertips, 1-5 mm off in the demos) is not kept — the jaws centre a round part between
+    the pads anyway, and off the axis along the pads the part would be held on a chord, where the executor,
+    when the fingers hide the part, would not know it (seed 7000: gear0 held 2.9 mm off, 11.6 N on the peg)."""
     y = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     z = np.array([0.0, 0.0, -1.0])
     R = np.column_stack([np.cross(y, z), y, z])
-    return G.make_T(R, [T_part_tcp[0, 3], T_part_tcp[1, 3], z_tcp])
+    return G.make_T(R, [0.0, 0.0, z_tcp])
 
 
 # A finger seen from the approach direction: its pad (6 mm) and the finger behind it (12 mm) stick out
@@ -103,17 +110,50 @@ def _fingers_clear(T_part_tcp, width_m, robot_spec, mounted: dict[str, np.ndarra
     return True
 
 
+@lru_cache(maxsize=16)
+def _raycaster(name: str):
+    import open3d as o3d
+
+    mesh = trimesh.load_mesh(CAD_DIR / f"{name}.obj")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    return scene
+
+
+def surface_beside(reference: str, T_ref_goal: np.ndarray, target: str) -> float:
+    """Height (m, along the goal's axis, above the target's bottom face at the goal) of the reference's CAD
+    surface in the ring where the fingers come down beside the target (radius r … r + finger), from vertical
+    rays cast on the reference's mesh; −inf where nothing is there (a shaft under a gear)."""
+    import open3d as o3d
+
+    r0 = part_shape(target).radius_m + 0.002
+    radii = np.linspace(r0, r0 + FINGER_OUT_M, 4)
+    ang = np.linspace(0.0, 2 * math.pi, 36, endpoint=False)
+    rr, aa = np.meshgrid(radii, ang)
+    top = 1.0
+    pts = np.column_stack([rr.ravel() * np.cos(aa.ravel()), rr.ravel() * np.sin(aa.ravel()), np.full(rr.size, top)])
+    T = np.asarray(T_ref_goal, float)
+    o = G.transform_points(T, pts)
+    d = np.broadcast_to(-T[:3, 2], o.shape)
+    rays = o3d.core.Tensor(np.hstack([o, d]).astype(np.float32))
+    t = _raycaster(reference).cast_rays(rays)["t_hit"].numpy()
+    hit = np.isfinite(t)
+    return float(np.max(top - t[hit])) if hit.any() else -math.inf
+
+
 def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndarray, T_base_goal: np.ndarray,
-               mounted: dict[str, np.ndarray], robot) -> GraspPlan:
+               mounted: dict[str, np.ndarray], robot, floor_m: float = -math.inf) -> GraspPlan:
     """Executable grasp for ``target`` now at ``T_base_part``, to be put at ``T_base_goal``.
 
     ``mounted``: parts already assembled near the goal, as T_goal_part (their pose in the target's
-    goal frame, from CAD and observation)."""
+    goal frame, from CAD and observation); ``floor_m``: height above the target's bottom at the goal of the
+    surface the fingertips must stay above there (``surface_beside``)."""
     shape = part_shape(target)
     spec = robot.spec
     width = 2.0 * shape.radius_m
     T = np.asarray(T_part_tcp_learned, float)
-    z_lo = spec.fingertip_below_tcp_m + TIP_CLEARANCE_M
+    z_lo = spec.fingertip_below_tcp_m + TIP_CLEARANCE_M + max(0.0, floor_m)
     z_tcp = float(np.clip(T[2, 3], z_lo, max(z_lo, shape.height_m - 0.003)))
     y_l = T[:3, 1]
     yaw0 = math.atan2(y_l[1], y_l[0]) if np.linalg.norm(y_l[:2]) > 1e-6 else 0.0
@@ -124,7 +164,7 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     heights = [z_tcp] + [float(z) for z in np.arange(z_tcp + Z_STEP_M, z_hi + 1e-9, Z_STEP_M)]
     for z_k, k in ((z, k) for z in heights for k in steps):
         yaw = yaw0 + k * YAW_STEP_RAD
-        T_pt = _down_grasp(T, z_k, yaw)
+        T_pt = _down_grasp(z_k, yaw)
         # clear both closed on the part and opened to release it at the goal
         if not (_fingers_clear(T_pt, width, spec, mounted)
                 and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):

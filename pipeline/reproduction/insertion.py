@@ -69,6 +69,7 @@ class InsertConfig:
     spiral_s: float = 4.0
     timeout_s: float = 20.0
     press_s: float = 0.3  # hold the push this long once seated
+    seat_still_s: float = 0.15  # pressing without progress this long at the seat: seated
     overtravel_m: float = 0.012  # how far below the expected seat it may look for the bottom (see the docstring)
 
 
@@ -135,10 +136,11 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
         f_lat = f_filt - f_ax * a  # a chamfer pushes the part towards the axis: comply along it
         peak = max(peak, monitor.last_delta_n)
         h_meas = float((servo.T_measured()[:3, 3] - T_seat[:3, 3]) @ a)
-        if h_meas <= cfg.seat_tol_m and (f_ax > cfg.touch_n or h_meas <= -cfg.overtravel_m):
-            # on the seat and pressing on it; or as deep as it may go without meeting anything (deep in the
-            # hole or on the shaft: let go, gravity finishes)
-            status = "seated" if f_ax > cfg.touch_n else "released_engaged"
+        if h_meas <= cfg.seat_tol_m and ((f_ax > cfg.touch_n and t - best_t > cfg.seat_still_s)
+                                         or h_meas <= -cfg.overtravel_m):
+            # on the seat: pressing on it and no longer going down (on a chamfer it still does); or as deep as it
+            # may go without meeting anything (deep in the hole or on the shaft: let go, gravity finishes)
+            status = "seated" if h_meas > -cfg.overtravel_m else "released_engaged"
             break
         if release_below_m is not None and h_meas < release_below_m:
             status = "released_engaged"

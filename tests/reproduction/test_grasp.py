@@ -66,3 +66,21 @@ def test_grasp_moves_up_a_shaft_when_no_finger_line_clears_the_neighbour(robot):
     tip = plan.T_part_tcp[2, 3] - robot.spec.fingertip_below_tcp_m
     assert tip > T_goal_gear0[2, 3] + part_shape("gear0").height_m  # the fingertips pass over gear0
     assert plan.T_part_tcp[2, 3] <= part_shape("shaft1").height_m - 0.003 + 1e-9  # still on the shaft
+
+
+def test_fingertips_stay_above_the_plate_a_shaft_goes_into_and_the_tcp_is_on_the_axis(robot):
+    """A shaft goes 10 mm into its hole: held halfway up (the CAD fallback), the fingertips reached into the plate
+    (65 N at the insertion, bench seed 7001). The plate's surface beside the shaft at the goal is the floor."""
+    from pipeline.product import load_assembly
+    from pipeline.reproduction.grasp import surface_beside
+
+    spec = load_assembly().parts["shaft1"]
+    floor = surface_beside("baseplate", spec.T_ref_part, "shaft1")
+    assert floor == pytest.approx(0.010, abs=2e-4)  # the plate's top, 10 mm above the shaft's foot at the goal
+    assert surface_beside("shaft1", load_assembly().parts["gear1"].T_ref_part, "gear1") == -math.inf
+    learned = _learned(0.3, 0.0225) @ G.make_T(np.eye(3), [0.004, -0.002, 0.0])  # off the axis, halfway up
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.002])
+    plan = plan_grasp("shaft1", learned, G.make_T(np.eye(3), [0.45, 0.2, 0.0]), T_b_goal, {}, robot, floor_m=floor)
+    assert not plan.reason
+    assert plan.T_part_tcp[2, 3] - robot.spec.fingertip_below_tcp_m >= floor + 0.0019
+    np.testing.assert_allclose(plan.T_part_tcp[:2, 3], 0.0, atol=1e-12)  # round part: grasped through its axis
