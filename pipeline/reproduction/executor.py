@@ -161,6 +161,23 @@ class Executor:
         self.servo.line(T_up, 0.05, watch=False)
         return "stopped, opened gripper, retreated 5 cm up"
 
+    def _seen_in_place(self, proc) -> np.ndarray | None:
+        """T_base_part of ``proc``'s O+ if the camera sees it at its goal on O⊥ (the CAD mounted pose when O⊥ is its
+        CAD reference, else the learned goal): within 2 mm laterally, 3 mm along the axis (a mounted shaft's height
+        reads worst) and 3° of tilt. None otherwise. Perception only."""
+        P, R = proc.target, proc.reference
+        obs = self._observe([P, R], hints={P: self.placed[P]} if P in self.placed else None, n=self.cfg.observe_n)
+        if P not in obs or R not in obs:
+            return None
+        part = self.spec.parts.get(P)
+        M = part.T_ref_part if part is not None and part.reference == R else np.asarray(proc.goal_pose, float)
+        T_b_ref = self._upright(obs[R].T_base_part) if R == "baseplate" else obs[R].T_base_part
+        T = G.invert(T_b_ref) @ obs[P].T_base_part
+        d = T[:3, 3] - M[:3, 3]  # in O⊥'s frame, whose +Z is the assembly axis
+        ok = (np.linalg.norm(d[:2]) <= 0.002 and abs(d[2]) <= 0.003
+              and G.axis_tilt(T[:3, :3], M[:3, :3]) <= math.radians(3.0))
+        return obs[P].T_base_part if ok else None
+
     # ------------------------------------------------------------------ goal
     def _goal(self, proc, T_b_ref: np.ndarray, T_b_part: np.ndarray, seen: dict) -> np.ndarray:
         """T_ref_target at the end: the learned goal, refined to CAD and turned to mesh with the mate."""
@@ -247,6 +264,10 @@ class Executor:
                 T_up = self.servo.T_cmd.copy()
                 T_up[:3, 3] += 0.05 * UP
                 self.servo.line(T_up, 0.05, watch=False)
+        if out.status == "failed" and not out.collision and self._seen_in_place(proc) is not None:
+            # an insertion that stuck and was let go can still have dropped home: what the camera sees decides
+            log.info("%s seen in place after: %s", proc.target, out.reason)
+            out.status, out.insert_status, out.reason = "released", f"{out.insert_status} (seen in place)", ""
         out.duration_s = self.cell.t_s - t0
         out.peak_force_n = self.monitor.trace.peak()
         out.force_trace = self.monitor.trace
@@ -316,7 +337,12 @@ class Executor:
         servo.sync()
         targets = [q.target for q in self.skill.procedures]
         if R in targets and R not in self.mounted:
-            raise ProcedureFailed(f"its reference {R} was not assembled")
+            T_seen = self._seen_in_place(self.skill.procedures[targets.index(R)])
+            if T_seen is None:
+                raise ProcedureFailed(f"its reference {R} was not assembled")
+            log.info("%s (failed earlier) is seen in place: going on", R)
+            self.mounted.append(R)
+            self.placed[R] = T_seen
         self.monitor.rebase("observe")  # empty gripper
         self._event("observe")
         labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
