@@ -58,6 +58,7 @@ class ExecConfig:
     snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
     upright_prior_deg: float = 3.0
     jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
+    grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
     gear_release_depth_m: float | None = 0.004  # gears: let go this far below the last contact (None: push home)
@@ -139,6 +140,11 @@ class Executor:
         hold it that way), so a tilt error of the estimate does not swing the part's position."""
         T_tcp_part = snap_axis(G.invert(T_b_tcp) @ T_b_part, np.array([0.0, 0.0, -1.0]),
                                math.radians(self.cfg.upright_prior_deg))
+        if self.cfg.grasp_depth_prior and self._grasp is not None:
+            # Along the approach axis the fingers closed sideways on a part resting on the table at the planned
+            # height: it does not move along it (< 1 mm on lifting, measured). Seen in the hand, half hidden by
+            # the fingers, a gear's estimate slid 10 mm along it (bench seed 7001: let go 16 mm high).
+            T_tcp_part[2, 3] = G.invert(self._grasp)[2, 3]
         return self._jaw_centred(G.invert(T_tcp_part))
 
     def _jaw_centred(self, T_part_tcp: np.ndarray) -> np.ndarray:
@@ -251,6 +257,7 @@ class Executor:
         self.monitor.trace = type(self.monitor.trace)()
         self.monitor.tripped = None
         self._avg: dict[str, PoseAverager] = {}  # per procedure: all estimates of the reference and in-hand pose
+        self._grasp: np.ndarray | None = None  # the executed grasp's T_part_tcp
         try:
             self._run(proc, out)
             out.status = "released"
@@ -368,6 +375,7 @@ class Executor:
         mark("transport")
         # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
         T_tcp = servo.T_measured()
+        self._grasp = plan.T_part_tcp
         T_P_tcp = self._jaw_centred(plan.T_part_tcp)  # until seen in the hand
         T_b_ref = seen[R]
         if cfg.closed_loop:
