@@ -3,6 +3,7 @@
     $ python cli.py bench execute --json runs/bench/execute.json
     $ EXEC_BENCH_CASES=2 python cli.py bench execute --json runs/bench/execute_small.json   # fewer cases
     $ EXEC_BENCH_WORKERS=4 python cli.py bench execute --json …   # cases in parallel (default: 2 processes)
+    $ EXEC_BENCH_OPEN_CASES=2 python cli.py bench execute --json …   # open loop on the first 2 per scenario
 
 Protocol: one default demonstration (seed 501, never used while developing) is recorded, replayed and
 learned once (cached under runs/bench_cache/execute/); the skill is then executed with perception in the
@@ -22,6 +23,8 @@ CACHE = ROOT / "runs" / "bench_cache" / "execute"
 CASES = {"general": 8, "clutter": 6, "interference": 6}
 if os.environ.get("EXEC_BENCH_CASES"):
     CASES = {k: int(os.environ["EXEC_BENCH_CASES"]) for k in CASES}
+# open loop on the first OPEN_CASES layouts of each scenario (the ablation; default: all of them)
+OPEN_CASES = {k: min(n, int(os.environ.get("EXEC_BENCH_OPEN_CASES", n))) for k, n in CASES.items()}
 SEED0 = {"general": 7000, "clutter": 7100, "interference": 7200}
 WORKERS = int(os.environ.get("EXEC_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
 
@@ -65,7 +68,8 @@ def run(seed: int = 0) -> dict:
 
     skill = _skill(seed)
     jobs = [(skill, mode, scenario, SEED0[scenario] + 10 * seed + k)
-            for mode in ("closed_loop", "open_loop") for scenario, n in CASES.items() for k in range(n)]
+            for mode, cases in (("closed_loop", CASES), ("open_loop", OPEN_CASES))
+            for scenario, n in cases.items() for k in range(n)]
     # Cases are independent (a fresh seeded cell each); WORKERS processes run them side by side (one core each).
     with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
         per_case = list(tqdm(pool.map(_case, jobs), total=len(jobs), desc="execute cases", unit="case"))

@@ -58,7 +58,7 @@ class ExecConfig:
     snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
     upright_prior_deg: float = 3.0
     jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
-    grasp_depth_gate_m: float | None = 0.006  # in the hand, along the approach axis: see _in_hand
+    grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
     gear_release_depth_m: float | None = 0.004  # gears: let go this far below the last contact (None: push home)
@@ -140,14 +140,13 @@ class Executor:
         hold it that way), so a tilt error of the estimate does not swing the part's position."""
         T_tcp_part = snap_axis(G.invert(T_b_tcp) @ T_b_part, np.array([0.0, 0.0, -1.0]),
                                math.radians(self.cfg.upright_prior_deg))
-        if self.cfg.grasp_depth_gate_m is not None and self._grasp is not None:
+        if self.cfg.grasp_depth_prior and self._grasp is not None:
             # Along the approach axis the fingers closed sideways on a part resting on the table at the planned
-            # height: it moves along it only if knocked (a gear bumped in transport rode up 4.8 mm, bench seed
-            # 7000). Seen in the hand, half hidden by the fingers, a gear's estimate slid 10 mm along it (seed
-            # 7001: let go 16 mm high). An estimate further than the gate from the grasp is not believed there.
-            z_plan = G.invert(self._grasp)[2, 3]
-            if abs(T_tcp_part[2, 3] - z_plan) > self.cfg.grasp_depth_gate_m:
-                T_tcp_part[2, 3] = z_plan
+            # height: it does not move along it (< 1 mm on lifting, measured) unless knocked. Seen in the hand,
+            # half hidden by the fingers, a gear's estimate slid 10 mm along it (bench seed 7001: let go 16 mm
+            # high). Believing estimates within 6 mm of the grasp instead: 2 of 4 gear1s let go off their seat
+            # (bench cases 7001/7002; 0 of 3 with the grasp's depth), so the grasp's depth is kept.
+            T_tcp_part[2, 3] = G.invert(self._grasp)[2, 3]
         return self._jaw_centred(G.invert(T_tcp_part))
 
     def _jaw_centred(self, T_part_tcp: np.ndarray) -> np.ndarray:
