@@ -145,7 +145,7 @@ class Executor:
             # height: it does not move along it (< 1 mm on lifting, measured) unless knocked. Seen in the hand,
             # half hidden by the fingers, a gear's estimate slid 10 mm along it (bench seed 7001: let go 16 mm
             # high). Believing estimates within 6 mm of the grasp instead: 2 of 4 gear1s let go off their seat
-            # (bench cases 7001/7002; 0 of 3 with the grasp's depth), so the grasp's depth is kept.
+            # (bench cases 7001/7002; 0 of 2 with the grasp's depth, 7000/7001), so the grasp's depth is kept.
             T_tcp_part[2, 3] = G.invert(self._grasp)[2, 3]
         return self._jaw_centred(G.invert(T_tcp_part))
 
