@@ -36,6 +36,7 @@ from pipeline.reproduction.observer import Observer, PoseAverager, observe_avera
 from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
 
 UP = np.array([0.0, 0.0, 1.0])
+FINGER_REACH_M = 0.03  # how far beyond a held part's radius the fingers and its own error reach sideways
 log = logging.getLogger(__name__)
 
 
@@ -242,6 +243,22 @@ class Executor:
                     out.append(float(top))
         return tuple(out)
 
+    def _clear_height(self, proc) -> float:
+        """Height above the seat (along the axis) that clears the tops of the parts mounted near the goal (within
+        the target's and their radii plus the fingers' reach), with the engage margin, from the CAD chain: the
+        transport's end and the move onto the axis stay above it (shaft2 came onto its axis 6 mm above the plate
+        and hit gear1, 14 N, bench seed 7003)."""
+        T_plate_goal = self.spec.T_base_part_mounted(proc.target)
+        r = part_shape(proc.target).radius_m + FINGER_REACH_M
+        tops = [0.0]
+        for name in self.mounted:
+            if name == proc.target:
+                continue
+            T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
+            if np.linalg.norm(T[:2, 3]) < r + part_shape(name).radius_m:
+                tops.append(float(T[2, 3] + part_shape(name).height_m))
+        return max(tops) + self.cfg.engage_margin_m
+
     def _engage_height(self, proc, g: np.ndarray) -> float:
         """How far above the seat the part first meets the reference (CAD of the reference near the goal axis)."""
         v = part_vertices(proc.reference)
@@ -400,18 +417,19 @@ class Executor:
         dmp = da.dmp_
         dmp.configure(start=G.T_to_pq(T_ref_part0), goal=G.T_to_pq(g))
         h_eng = self._engage_height(proc, g)
-        self._follow(dmp, g, T_b_ref, T_P_tcp, h_eng, out, proc, seen)
+        h_pre = max(h_eng, self._clear_height(proc))  # the approach passes above the mounted neighbours
+        self._follow(dmp, g, T_b_ref, T_P_tcp, h_pre, out, proc, seen)
         # ---- final approach: on the axis above the seat
         mark("align")
         self._event("align")
         T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
         T_pre = T_b_ref @ g @ T_P_tcp
-        T_pre[:3, 3] += h_eng * T_b_ref[:3, 2]
+        T_pre[:3, 3] += h_pre * T_b_ref[:3, 2]
         self._check(servo.line(T_pre, cfg.approach_speed_m_s), "alignment above the seat")
         if cfg.closed_loop:
             T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
             T_pre = T_b_ref @ g @ T_P_tcp
-            T_pre[:3, 3] += h_eng * T_b_ref[:3, 2]
+            T_pre[:3, 3] += h_pre * T_b_ref[:3, 2]
             self._check(servo.line(T_pre, 0.02), "alignment above the seat")
         # ---- insertion
         mark("insert")
