@@ -152,3 +152,15 @@ def test_shaft_insertion_with_the_cad_tracker_in_the_loop(tmp_path):
                    progress=False)
     (rec,) = res.procedures
     assert rec.success, rec
+
+
+def test_approach_height_clears_the_mounted_neighbours(cell):
+    """shaft2 goes into the plate next to gear1 (10 mm tall on the plate): its approach onto the axis must pass
+    above gear1's top, not at its own engage height 6 mm above the plate (bench seed 7003: 14 N)."""
+    ex = Executor(cell, GroundTruthObserver(cell), synthetic_skill(["shaft2"]), ExecConfig())
+    proc = ex.skill.procedures[0]
+    assert ex._clear_height(proc) == pytest.approx(ex.cfg.engage_margin_m)  # nothing mounted yet
+    ex.mounted = ["gear0", "shaft1", "gear1"]
+    # gear1's top: plate top (12 mm) + 10 mm; shaft2's seat: 2 mm above the plate's bottom → 20 mm above the seat
+    assert ex._clear_height(proc) == pytest.approx(0.020 + ex.cfg.engage_margin_m, abs=1e-4)
+    assert ex._clear_height(proc) > ex._engage_height(proc, proc.goal_pose)
