@@ -121,6 +121,11 @@ class Executor:
     def _observe(self, labels, hints=None, n: int = 1) -> dict:
         return observe_averaged(self.observer, labels, n, step=lambda: self.servo.hold(0.02, watch=False), hints=hints)
 
+    def _scene_points(self) -> np.ndarray | None:
+        """The camera's points (base frame) from the observer's last frame, if it gives them."""
+        points = getattr(self.observer, "points", None)
+        return points() if callable(points) else None
+
     def _upright(self, T: np.ndarray) -> np.ndarray:
         return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg))
 
@@ -311,7 +316,7 @@ class Executor:
             T_b_part = seen[P]
             T_b_goal = seen[R] @ g
             plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
-                              robot, floor_m=surface_beside(R, g, P))
+                              robot, floor_m=surface_beside(R, g, P), scene_points=self._scene_points())
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
             T_grasp = T_b_part @ plan.T_part_tcp

@@ -17,7 +17,9 @@ physical reason, using only the CAD models and the observed poses:
   turned about the part axis (5° steps, the smallest turn first) until neither finger overlaps a part
   already mounted next to the goal (a gear's pads must not come down on the gear it meshes with),
   and both the pick and the goal TCP poses have an IK solution; if no turn clears at the learned
-  height, the grasp moves up the part in 3 mm steps (the fingertips then pass over the neighbour).
+  height, the grasp moves up the part in 3 mm steps (the fingertips then pass over the neighbour);
+* pick clearance: the opened fingers must also come down where the camera sees nothing standing beside the
+  part (distractors, other parts: clutter cases hit them at the descent, 40-127 N, bench seed 7100).
 """
 
 from __future__ import annotations
@@ -142,13 +144,28 @@ def surface_beside(reference: str, T_ref_goal: np.ndarray, target: str) -> float
     return float(np.max(top - t[hit])) if hit.any() else -math.inf
 
 
+def _free_of_points(T_part_tcp, width_m, robot_spec, pts_part: np.ndarray | None, min_points: int = 5) -> bool:
+    """Neither finger's box (from 1.5 mm above the fingertip to 8 cm up) holds ``min_points`` of the observed
+    scene points ``pts_part`` (n, 3, in the part frame at the pick): a distractor or a part beside the target."""
+    if pts_part is None or not len(pts_part):
+        return True
+    X = G.transform_points(G.invert(T_part_tcp), pts_part)  # TCP frame: +Z towards the part, Y across the jaws
+    z_tip = robot_spec.fingertip_below_tcp_m
+    up = (X[:, 2] < z_tip - 0.0015) & (X[:, 2] > z_tip - 0.08)  # above the fingertips (TCP +Z points down)
+    side = (np.abs(X[:, 1]) > 0.5 * width_m + 0.002) & (np.abs(X[:, 1]) < 0.5 * width_m + FINGER_OUT_M + PAD_MARGIN_M)
+    along = np.abs(X[:, 0]) < FINGER_HALF_WIDTH_M + PAD_MARGIN_M
+    return int(np.count_nonzero(up & side & along)) < min_points
+
+
 def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndarray, T_base_goal: np.ndarray,
-               mounted: dict[str, np.ndarray], robot, floor_m: float = -math.inf) -> GraspPlan:
+               mounted: dict[str, np.ndarray], robot, floor_m: float = -math.inf,
+               scene_points: np.ndarray | None = None) -> GraspPlan:
     """Executable grasp for ``target`` now at ``T_base_part``, to be put at ``T_base_goal``.
 
     ``mounted``: parts already assembled near the goal, as T_goal_part (their pose in the target's
     goal frame, from CAD and observation); ``floor_m``: height above the target's bottom at the goal of the
-    surface the fingertips must stay above there (``surface_beside``)."""
+    surface the fingertips must stay above there (``surface_beside``); ``scene_points`` (n, 3, base frame): the
+    camera's points around the pick — the open fingers must come down where nothing stands (clutter)."""
     shape = part_shape(target)
     spec = robot.spec
     width = 2.0 * shape.radius_m
@@ -162,12 +179,17 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     # (shaft1 held where the person held it reaches down beside gear0 on the peg: no finger line clears it)
     z_hi = max(z_lo, shape.height_m - 0.003)
     heights = [z_tcp] + [float(z) for z in np.arange(z_tcp + Z_STEP_M, z_hi + 1e-9, Z_STEP_M)]
+    pts = None
+    if scene_points is not None and len(scene_points):
+        P = G.transform_points(G.invert(T_base_part), np.asarray(scene_points, float))
+        pts = P[np.linalg.norm(P[:, :2], axis=1) < shape.radius_m + FINGER_OUT_M + 0.03]  # near the pick only
     for z_k, k in ((z, k) for z in heights for k in steps):
         yaw = yaw0 + k * YAW_STEP_RAD
         T_pt = _down_grasp(z_k, yaw)
         # clear both closed on the part and opened to release it at the goal
         if not (_fingers_clear(T_pt, width, spec, mounted)
-                and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):
+                and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)
+                and _free_of_points(T_pt, width + 2 * OPEN_MARGIN_M, spec, pts)):
             continue
         if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
             # the gripper is symmetric: the same grasp turned by π about the approach axis

@@ -51,10 +51,22 @@ class CameraObserver:
         self.min_quality = float(min_quality)
         self.T_base_cam = np.asarray(camera.T_base_cam, float)
         self.frames = 0
+        self._depth: np.ndarray | None = None  # the last depth frame (m)
+
+    def points(self, stride: int = 2) -> np.ndarray | None:
+        """The last observed depth frame as points (n, 3) in the base frame (every ``stride``-th pixel), or None."""
+        if self._depth is None:
+            return None
+        d = self._depth[::stride, ::stride]
+        K = self.camera.K.copy()
+        K[:2] /= stride
+        P = G.depth_to_points(K, d)[d > 0]
+        return G.transform_points(self.T_base_cam, P)
 
     def observe(self, labels: Sequence[str], hints: dict[str, np.ndarray] | None = None) -> dict[str, Observation]:
         frame = self.cell.render()
         self.frames += 1
+        self._depth = frame.depth_m
         T_cam_base = G.invert(self.T_base_cam)
         hints_cam = {k: T_cam_base @ v for k, v in (hints or {}).items()}
         found = self.perception.observe(frame.rgb, frame.depth_m, list(labels), hints=hints_cam or None)

@@ -84,3 +84,24 @@ def test_fingertips_stay_above_the_plate_a_shaft_goes_into_and_the_tcp_is_on_the
     assert not plan.reason
     assert plan.T_part_tcp[2, 3] - robot.spec.fingertip_below_tcp_m >= floor + 0.0019
     np.testing.assert_allclose(plan.T_part_tcp[:2, 3], 0.0, atol=1e-12)  # round part: grasped through its axis
+
+
+def test_open_fingers_come_down_where_the_camera_sees_nothing_standing(robot):
+    """A distractor box stands beside a gear where the learned finger line would bring a finger down (clutter,
+    bench seed 7100: 40 N at the descent). Seen as depth points, it turns the finger line away; the table's
+    points do not."""
+    T_b_part = G.make_T(np.eye(3), [0.45, 0.2, 0.0])
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.012])
+    rng = np.random.default_rng(0)
+    table = np.column_stack([rng.uniform(0.35, 0.55, 4000), rng.uniform(0.1, 0.3, 4000), rng.normal(0, 5e-4, 4000)])
+    r = part_shape("gear1").radius_m
+    # a 3 cm box 4 cm tall on the +Y side of the gear, where a finger line at yaw π/2 puts a finger
+    bx, by = np.meshgrid(np.linspace(-0.015, 0.015, 12), np.linspace(r + 0.012, r + 0.04, 12))
+    box = np.column_stack([0.45 + bx.ravel(), 0.2 + by.ravel(), np.full(bx.size, 0.04)])
+    plan0 = plan_grasp("gear1", _learned(math.pi / 2, 0.005), T_b_part, T_b_goal, {}, robot, scene_points=table)
+    assert not plan0.reason and plan0.yaw_changed_rad == 0.0  # the table alone blocks nothing
+    plan = plan_grasp("gear1", _learned(math.pi / 2, 0.005), T_b_part, T_b_goal, {}, robot,
+                      scene_points=np.vstack([table, box]))
+    assert not plan.reason and abs(plan.yaw_changed_rad) > math.radians(20)
+    y = plan.T_part_tcp[:2, 1]  # the new finger line points away from the box (+Y of the part)
+    assert abs(y[1]) < math.cos(math.radians(20))
