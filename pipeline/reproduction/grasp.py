@@ -90,6 +90,8 @@ def _down_grasp(z_tcp: float, yaw: float) -> np.ndarray:
 # behind the 22 × 6 mm pad); it reaches from the fingertip up to the gripper body.
 FINGER_OUT_M = 0.018
 FINGER_HALF_WIDTH_M = 0.015
+PALM_BELOW_TCP_M = (0.05, 0.13)  # the palm's bottom and top above the TCP (along −Z_tcp)
+PALM_HALF_M = (0.03, 0.09)  # its half sizes along X_tcp and Y_tcp (the closing axis)
 
 
 def _fingers_clear(T_part_tcp, width_m, robot_spec, mounted: dict[str, np.ndarray]) -> bool:
@@ -154,7 +156,11 @@ def _free_of_points(T_part_tcp, width_m, robot_spec, pts_part: np.ndarray | None
     up = (X[:, 2] < z_tip - 0.0015) & (X[:, 2] > z_tip - 0.08)  # above the fingertips (TCP +Z points down)
     side = (np.abs(X[:, 1]) > 0.5 * width_m + 0.002) & (np.abs(X[:, 1]) < 0.5 * width_m + FINGER_OUT_M + PAD_MARGIN_M)
     along = np.abs(X[:, 0]) < FINGER_HALF_WIDTH_M + PAD_MARGIN_M
-    return int(np.count_nonzero(up & side & along)) < min_points
+    # the palm the fingers hang from: 60 × 180 mm, from 50 to 130 mm above the TCP (assets/robots/ur5_2f140.urdf);
+    # a 79 mm box 7 cm beside a gear was hit by it (bench seed 7100, 40 N)
+    palm = ((X[:, 2] < -PALM_BELOW_TCP_M[0] + PAD_MARGIN_M) & (X[:, 2] > -PALM_BELOW_TCP_M[1])
+            & (np.abs(X[:, 0]) < PALM_HALF_M[0] + PAD_MARGIN_M) & (np.abs(X[:, 1]) < PALM_HALF_M[1] + PAD_MARGIN_M))
+    return int(np.count_nonzero(up & side & along)) < min_points and int(np.count_nonzero(palm)) < min_points
 
 
 def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndarray, T_base_goal: np.ndarray,
@@ -182,7 +188,7 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     pts = None
     if scene_points is not None and len(scene_points):
         P = G.transform_points(G.invert(T_base_part), np.asarray(scene_points, float))
-        pts = P[np.linalg.norm(P[:, :2], axis=1) < shape.radius_m + FINGER_OUT_M + 0.03]  # near the pick only
+        pts = P[np.linalg.norm(P[:, :2], axis=1) < max(shape.radius_m + FINGER_OUT_M + 0.03, 0.11)]  # near the pick
     for z_k, k in ((z, k) for z in heights for k in steps):
         yaw = yaw0 + k * YAW_STEP_RAD
         T_pt = _down_grasp(z_k, yaw)
