@@ -319,10 +319,8 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     if ref_ok.sum() < 3:
         raise ChainError(f"{proc.reference} (O⊥ of {proc.target}) tracked in only {int(ref_ok.sum())} frames")
     T_cam_ref = mean_pose(poses[win, jr][ref_ok])
-    # A reference placed earlier in this demo (``ref_placed_at``: the end of its own procedure) has not moved on
-    # the plate since; what goes onto it hides it, and its track can drift then (seed 0: shaft2 under gear2 read
-    # 48 mm off, and gear3's goal with it). Its pose on the plate: the consensus (within 3 mm of the median) of
-    # all its valid frames since it was placed, composed with the plate's pose now.
+    # a reference placed earlier in this demo (``ref_placed_at``: the end of its own procedure): its consensus pose
+    # on the plate since then (placed_pose; seed 0: shaft2 under gear2 read 48 mm off, and gear3's goal with it)
     if ref_placed_at is not None:
         T_placed = placed_pose(poses, valid, labels, jr, ref_placed_at, b, win, s)
         T_cam_ref = T_placed if T_placed is not None else T_cam_ref

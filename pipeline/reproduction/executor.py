@@ -232,37 +232,30 @@ class Executor:
                 out[name] = G.invert(T_b_goal) @ T_b_plate @ self.spec.T_base_part_mounted(name)
         return out
 
-    def _contact_heights(self, proc, g: np.ndarray) -> tuple[float, ...]:
-        """Heights above the seat (along the axis) of the tops of mounted neighbours that overlap the
-        target's footprint at the goal (a mating gear's teeth), from the CAD chain."""
+    def _tops_near_goal(self, proc, reach_m: float = 0.0, skip: tuple[str, ...] = ()) -> list[float]:
+        """Heights above the seat (along the axis) of the tops of the parts mounted so far whose footprint overlaps
+        the target's at the goal, grown by ``reach_m``, from the CAD chain (``skip``: parts left out)."""
         out = []
         T_plate_goal = self.spec.T_base_part_mounted(proc.target)
-        r = part_shape(proc.target).radius_m
+        r = part_shape(proc.target).radius_m + reach_m
         for name in self.mounted:
-            if name in (proc.target, proc.reference):
+            if name == proc.target or name in skip:
                 continue
             T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
             if np.linalg.norm(T[:2, 3]) < r + part_shape(name).radius_m:
-                top = T[2, 3] + part_shape(name).height_m
-                if top > 0.0:
-                    out.append(float(top))
-        return tuple(out)
+                out.append(float(T[2, 3] + part_shape(name).height_m))
+        return out
+
+    def _contact_heights(self, proc, g: np.ndarray) -> tuple[float, ...]:
+        """Heights above the seat of the tops of mounted neighbours that overlap the target's footprint at the
+        goal (a mating gear's teeth): where the insertion may meet something besides its reference."""
+        return tuple(top for top in self._tops_near_goal(proc, skip=(proc.reference,)) if top > 0.0)
 
     def _clear_height(self, proc) -> float:
-        """Height above the seat (along the axis) that clears the tops of the parts mounted near the goal (within
-        the target's and their radii plus the fingers' reach), with the engage margin, from the CAD chain: the
-        transport's end and the move onto the axis stay above it (shaft2 came onto its axis 6 mm above the plate
-        and hit gear1, 14 N, bench seed 7003)."""
-        T_plate_goal = self.spec.T_base_part_mounted(proc.target)
-        r = part_shape(proc.target).radius_m + FINGER_REACH_M
-        tops = [0.0]
-        for name in self.mounted:
-            if name == proc.target:
-                continue
-            T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
-            if np.linalg.norm(T[:2, 3]) < r + part_shape(name).radius_m:
-                tops.append(float(T[2, 3] + part_shape(name).height_m))
-        return max(tops) + self.cfg.engage_margin_m
+        """Height above the seat that clears the tops of the parts mounted near the goal (within the fingers'
+        reach), with the engage margin: the transport's end and the move onto the axis stay above it (shaft2 came
+        onto its axis 6 mm above the plate and hit gear1, 14 N, bench seed 7003)."""
+        return max([0.0, *self._tops_near_goal(proc, FINGER_REACH_M)]) + self.cfg.engage_margin_m
 
     def _engage_height(self, proc, g: np.ndarray) -> float:
         """How far above the seat the part first meets the reference (CAD of the reference near the goal axis)."""
@@ -427,15 +420,12 @@ class Executor:
         # ---- final approach: on the axis above the seat
         mark("align")
         self._event("align")
-        T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
-        T_pre = T_b_ref @ g @ T_P_tcp
-        T_pre[:3, 3] += h_pre * T_b_ref[:3, 2]
-        self._check(servo.line(T_pre, cfg.approach_speed_m_s), "alignment above the seat")
-        if cfg.closed_loop:
+        for speed in (cfg.approach_speed_m_s, 0.02) if cfg.closed_loop else (cfg.approach_speed_m_s,):
+            # onto the axis, h_pre above the seat; closed loop: once more, slowly, from fresh estimates
             T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
             T_pre = T_b_ref @ g @ T_P_tcp
             T_pre[:3, 3] += h_pre * T_b_ref[:3, 2]
-            self._check(servo.line(T_pre, 0.02), "alignment above the seat")
+            self._check(servo.line(T_pre, speed), "alignment above the seat")
         # ---- insertion
         mark("insert")
         self._event("insert")

@@ -57,9 +57,14 @@ def part_shape(name: str) -> PartShape:
 
 
 @lru_cache(maxsize=16)
+def _mesh(name: str) -> trimesh.Trimesh:
+    return trimesh.load_mesh(CAD_DIR / f"{name}.obj")
+
+
+@lru_cache(maxsize=16)
 def part_vertices(name: str) -> np.ndarray:
     """Vertices (n, 3) of the part's CAD visual mesh, in the part frame."""
-    return np.asarray(trimesh.load_mesh(CAD_DIR / f"{name}.obj").vertices)
+    return np.asarray(_mesh(name).vertices)
 
 
 @dataclass
@@ -118,7 +123,7 @@ def _fingers_clear(T_part_tcp, width_m, robot_spec, mounted: dict[str, np.ndarra
 def _raycaster(name: str):
     import open3d as o3d
 
-    mesh = trimesh.load_mesh(CAD_DIR / f"{name}.obj")
+    mesh = _mesh(name)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
                         o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))

@@ -58,7 +58,7 @@ class CameraObserver:
         if self._depth is None:
             return None
         d = self._depth[::stride, ::stride]
-        K = self.camera.K.copy()
+        K = self.camera.K  # a fresh matrix
         K[:2] /= stride
         P = G.depth_to_points(K, d)[d > 0]
         return G.transform_points(self.T_base_cam, P)
