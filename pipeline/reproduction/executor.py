@@ -129,11 +129,26 @@ class Executor:
     def _upright(self, T: np.ndarray) -> np.ndarray:
         return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg))
 
-    def _ref_pose(self, name: str, T: np.ndarray, mounted: bool) -> np.ndarray:
+    def _ref_pose(self, name: str, T: np.ndarray, mounted: bool, T_b_plate: np.ndarray | None = None) -> np.ndarray:
         """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior);
         a shaft standing in its 0.2 mm hole may lean by up to ~2.3° (1.8 mm at its top, measured), which
-        matters for what goes on it: its observed axis is kept."""
-        return T if (mounted and name != "baseplate") else self._upright(T)
+        matters for what goes on it: its observed axis is kept. Where it stands is the hole's, not the camera's:
+        a part this robot mounted on the baseplate (pushed home by force, see insertion.py) has its frame origin
+        at its CAD mounted place on the observed plate (``T_b_plate``). Seen from above, a standing shaft's
+        position along its axis read 9.8-12.5 mm high (bench seeds 7000/7001), so gears meant for it were let go
+        that far above their seat and wedged; the plate's estimate is within 0.4 mm (measured, same cases)."""
+        if not mounted or name == "baseplate":
+            return self._upright(T)
+        part = self.spec.parts.get(name)
+        if T_b_plate is not None and part is not None and part.reference == "baseplate" and self._on_plate(name):
+            T = T.copy()
+            T[:3, 3] = (T_b_plate @ part.T_ref_part)[:3, 3]
+        return T
+
+    def _on_plate(self, name: str) -> bool:
+        """False if the skill mounts ``name`` somewhere other than the baseplate (its CAD reference): then the CAD
+        place does not apply."""
+        return not any(q.target == name and q.reference != "baseplate" for q in self.skill.procedures)
 
     def _fuse(self, key: str, T: np.ndarray) -> np.ndarray:
         """Average with this procedure's earlier estimates of the same rigid pose (closed loop): the reference
@@ -371,15 +386,16 @@ class Executor:
         self._event("observe")
         labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
                                                              if self.spec.parts[P].meshes_with else [])]))
-        seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted)
-                for k, o in self._observe(labels, n=cfg.observe_n).items()}
+        obs = self._observe(labels, n=cfg.observe_n)
+        plate = self._upright(obs["baseplate"].T_base_part) if "baseplate" in obs else None
+        seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted, plate) for k, o in obs.items()}
         if P not in seen:
             raise ProcedureFailed(f"{P} not found by the camera")
         if R not in seen and R in self.placed:
             # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
             # again from where it was let go; failing that, that pose is the best knowledge there is
             again = self._observe([R], hints={R: self.placed[R]}, n=cfg.observe_n)
-            seen[R] = self._ref_pose(R, again[R].T_base_part, True) if R in again else self.placed[R]
+            seen[R] = self._ref_pose(R, again[R].T_base_part if R in again else self.placed[R], True, plate)
             if R not in again:
                 log.info("%s not seen: using where it was let go", R)
         if R not in seen:
@@ -401,11 +417,12 @@ class Executor:
             if P in inhand:
                 T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, inhand[P].T_base_part))
                 out.slip_mm = 1e3 * float(np.linalg.norm(T_P_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
-            if R in inhand:
-                T_b_ref = self._fuse(R, self._ref_pose(R, inhand[R].T_base_part, R in self.mounted))
-                seen[R] = T_b_ref
             if "baseplate" in inhand:
                 seen["baseplate"] = self._upright(inhand["baseplate"].T_base_part)
+            if R in inhand:
+                T_b_ref = self._fuse(R, self._ref_pose(R, inhand[R].T_base_part, R in self.mounted,
+                                                       seen.get("baseplate")))
+                seen[R] = T_b_ref
             g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)
         # ---- DA-DMP plan from the observed relative pose to the goal, followed online
         self._event("transport")
@@ -428,6 +445,7 @@ class Executor:
             self._check(servo.line(T_pre, speed), "alignment above the seat")
         # ---- insertion
         mark("insert")
+        self.belief = {"T_base_ref": T_b_ref, "T_part_tcp": T_P_tcp, "goal": g}  # what it acts on (diagnostics)
         self._event("insert")
         self.monitor.set_phase("insert")
         T_seat = T_b_ref @ g @ T_P_tcp
@@ -496,12 +514,15 @@ class Executor:
         labels = list(dict.fromkeys([P, R, "baseplate"] + ([self.spec.parts[P].meshes_with]
                                                             if self.spec.parts[P].meshes_with else [])))
         obs = self._observe(labels, hints={P: T_tcp @ G.invert(T_P_tcp)}, n=n or self.cfg.observe_n)
+        if "baseplate" in obs and R != "baseplate":
+            seen["baseplate"] = self._fuse("baseplate", self._upright(obs["baseplate"].T_base_part))
+        plate = seen.get("baseplate")
         if R in obs:
-            T_b_ref = self._fuse(R, self._ref_pose(R, obs[R].T_base_part, R in self.mounted))
+            T_b_ref = self._fuse(R, self._ref_pose(R, obs[R].T_base_part, R in self.mounted, plate))
             seen[R] = T_b_ref
         for k in labels[2:]:
-            if k in obs:
-                seen[k] = self._fuse(k, self._ref_pose(k, obs[k].T_base_part, k in self.mounted))
+            if k in obs and k != "baseplate":
+                seen[k] = self._fuse(k, self._ref_pose(k, obs[k].T_base_part, k in self.mounted, plate))
         if P in obs:
             T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, obs[P].T_base_part))
         g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)

@@ -164,3 +164,29 @@ def test_approach_height_clears_the_mounted_neighbours(cell):
     # gear1's top: plate top (12 mm) + 10 mm; shaft2's seat: 2 mm above the plate's bottom → 20 mm above the seat
     assert ex._clear_height(proc) == pytest.approx(0.020 + ex.cfg.engage_margin_m, abs=1e-4)
     assert ex._clear_height(proc) > ex._engage_height(proc, proc.goal_pose)
+
+
+def test_gear_onto_a_mounted_shaft_read_high_seats():
+    """A shaft standing in its hole, seen from above, reads high along its axis (9.8-12.5 mm, bench seeds
+    7000/7001): gear1 was let go that far above its seat and wedged on gear0's teeth. Where a mounted shaft
+    stands is its hole's on the observed plate, so gear1 seats although every view of shaft1 is 10 mm high."""
+    from gt_helpers import mounted_layout
+
+    c = Cell(CellConfig(robot=RobotConfig(control_hz=120.0),
+                        camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)))
+    try:
+        c.add_part("baseplate", T_PLATE, fixed=True)
+        for k, T in mounted_layout(["gear0", "shaft1"], T_PLATE).items():
+            allow_sleep(c, c.add_part(k, T))
+        allow_sleep(c, c.add_part("gear1", G.make_T(G.rot_z(0.4), [0.40, 0.25, 0.0003])))
+        c.step(60)
+        obs = GroundTruthObserver(c, 0.0003, math.radians(0.3), seed=2, bias=[0.0, 0.0, 0.010], bias_for={"shaft1"})
+        ex = Executor(c, obs, synthetic_skill(["gear1"]), ExecConfig())
+        ex.mounted = ["gear0", "shaft1"]
+        out = ex.run_procedure(0)
+        c.step_seconds(1.0)
+        score = score_procedure(c, "gear1", "shaft1")
+        assert out.status == "released" and not out.collision, out
+        assert score.success, score
+    finally:
+        c.close()

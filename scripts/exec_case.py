@@ -1,0 +1,105 @@
+"""Developer diagnostic: run one execution case and print, per procedure, what happened and where the part
+ended up, with a ground-truth trace of the target around the insertion.
+
+    .venv/bin/python scripts/exec_case.py SKILL_DIR SEED [--scenario clutter] [--open-loop] [--only gear1,gear2]
+                                          [--trace OUT.npz]
+
+Ground truth is read here for *diagnosis only* (printed next to what the executor believed); nothing in
+learn or execute reads it. The same (skill, seed, scenario, mode) reproduces a bench execute case
+(``pipeline/bench/execute.py`` runs each case as ``run_execute(..., cases=1, seed=case_seed)``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline import geometry as G  # noqa: E402
+from pipeline.imitation.skill import load_skill  # noqa: E402
+from pipeline.reproduction.batch import camera_observer_factory  # noqa: E402
+from pipeline.reproduction.executor import ExecConfig, Executor  # noqa: E402
+from pipeline.reproduction.scenarios import build_case  # noqa: E402
+from pipeline.scoring import score_procedure  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("skill_dir", type=Path)
+    ap.add_argument("seed", type=int)
+    ap.add_argument("--scenario", default="general")
+    ap.add_argument("--open-loop", action="store_true")
+    ap.add_argument("--only", default="", help="comma-separated targets to trace in detail (default: all)")
+    ap.add_argument("--trace", type=Path, help="write the per-tick ground-truth trace of each procedure here")
+    ap.add_argument("--debug", action="store_true", help="executor debug logging")
+    a = ap.parse_args()
+    logging.basicConfig(level=logging.DEBUG if a.debug else logging.INFO, format="%(name)s: %(message)s")
+    for noisy in ("matplotlib", "PIL"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    import torch
+
+    torch.set_num_threads(1)
+    skill = load_skill(a.skill_dir)
+    case = build_case(a.seed, a.scenario)
+    cell = case.cell
+    ex = Executor(cell, camera_observer_factory(cell), skill, ExecConfig(closed_loop=not a.open_loop),
+                  events=case.events)
+    only = set(filter(None, a.only.split(",")))
+    traces: dict[str, np.ndarray] = {}
+    rows: list = []
+    tick0 = ex.servo.tick
+
+    def tick(T_cmd=None, watch=True):  # ground truth of the target (in its reference's frame) each tick, for diagnosis
+        st = tick0(T_cmd, watch)
+        proc = skill.procedures[ex.current]
+        if (not only or proc.target in only) and ex.monitor.phase in ("align", "insert", "release"):
+            T = G.invert(cell.T_world(proc.reference)) @ cell.T_world(proc.target)
+            f = ex.monitor.force_base()
+            rows.append([cell.t_s, *T[:3, 3], G.axis_tilt(T[:3, :3], np.eye(3)), *f])
+        return st
+
+    ex.servo.tick = tick
+
+    class Diag:  # the scenario's hooks, plus at the insertion: what the executor believes vs ground truth
+        def at(self, phase, executor):
+            if case.events is not None:
+                case.events.at(phase, executor)
+            if phase != "insert":
+                return
+            proc = skill.procedures[executor.current]
+            b = executor.belief
+            T_wb = ex.robot.T_world_base
+            T_b_ref = G.invert(T_wb) @ cell.T_world(proc.reference)
+            T_tcp_part = G.invert(ex.robot.T_world_tcp()) @ cell.T_world(proc.target)
+            e_ref = 1e3 * (b["T_base_ref"][:3, 3] - T_b_ref[:3, 3])
+            e_hand = 1e3 * (G.invert(b["T_part_tcp"])[:3, 3] - T_tcp_part[:3, 3])
+            print(f"    at insert: reference error (base) {np.round(e_ref, 1)} mm, part in hand error (tcp) "
+                  f"{np.round(e_hand, 1)} mm", flush=True)
+
+    ex.events = Diag()
+    for i, proc in enumerate(skill.procedures):
+        rows.clear()
+        t = time.perf_counter()
+        out = ex.run_procedure(i)
+        ex.servo.hold(1.0, watch=False)
+        s = score_procedure(cell, proc.target, proc.reference)
+        ok = "OK  " if s.success and out.status == "released" else "FAIL"
+        print(f"[{i + 1}] {proc.target:7s} -> {proc.reference:9s} {ok}"
+              f" status={out.status} insert={out.insert_status!r} lat={s.lateral_mm:.1f} mm h={s.height_mm:+.1f} mm"
+              f" tilt={s.tilt_deg:.1f}° peak={out.peak_force_n:.1f} N slip={out.slip_mm} reason={out.reason!r}"
+              f" ({time.perf_counter() - t:.0f} s)", flush=True)
+        if rows:
+            traces[proc.target] = np.asarray(rows)
+    if a.trace:
+        np.savez(a.trace, **traces)
+    cell.close()
+
+
+if __name__ == "__main__":
+    main()
