@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pybullet as p
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -52,6 +53,7 @@ def main() -> None:
                   events=case.events)
     only = set(filter(None, a.only.split(",")))
     traces: dict[str, np.ndarray] = {}
+    reported: set = set()
     rows: list = []
     tick0 = ex.servo.tick
 
@@ -62,6 +64,15 @@ def main() -> None:
             T = G.invert(cell.T_world(proc.reference)) @ cell.T_world(proc.target)
             f = ex.monitor.force_base()
             rows.append([cell.t_s, *T[:3, 3], G.axis_tilt(T[:3, :3], np.eye(3)), *f])
+        if ex.monitor.last_delta_n > ex.monitor.threshold_n and proc.target not in reported:
+            reported.add(proc.target)  # the first force over the threshold: what the robot touches
+            names = {b: n for n, b in cell.bodies.items()}
+            for c in p.getContactPoints(bodyA=ex.robot.body, physicsClientId=cell.client):
+                if c[2] != ex.robot.body and c[9] > 0.5:
+                    link = p.getJointInfo(ex.robot.body, c[3], physicsClientId=cell.client)[12].decode() if c[3] >= 0 \
+                        else "base"
+                    print(f"    contact in {ex.monitor.phase}: {link} on {names.get(c[2], f'body {c[2]}')} "
+                          f"{c[9]:.1f} N at {np.round(np.asarray(c[5]) * 1e3, 0)} mm", flush=True)
         return st
 
     ex.servo.tick = tick

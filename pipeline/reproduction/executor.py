@@ -213,8 +213,14 @@ class Executor:
         g = np.asarray(proc.goal_pose, float).copy()
         part = self.spec.parts.get(proc.target)
         if self.cfg.snap_goal_to_cad and part is not None and part.reference == proc.reference:
+            # Within 4 mm of the CAD mounted pose across the axis and 5° of tilt; along the axis from 4 mm below to
+            # as far above as the insertion looks for the bottom: a standing shaft's height reads high from above,
+            # in the demo too (demo 501: shaft2's goal 9.8 mm high; the insertion then took the hole's chamfer
+            # 2 mm in for the seat and let the shaft go leaning 21-26°, bench seeds 7002/7101).
             nom = part.T_ref_part
-            if np.linalg.norm(g[:3, 3] - nom[:3, 3]) < 0.004 and G.axis_tilt(g[:3, :3], nom[:3, :3]) < math.radians(5):
+            d = g[:3, 3] - nom[:3, 3]
+            if (np.linalg.norm(d[:2]) < 0.004 and -0.004 < d[2] < self.cfg.insert.overtravel_m
+                    and G.axis_tilt(g[:3, :3], nom[:3, :3]) < math.radians(5)):
                 yaw = math.atan2(*(nom[:3, :3].T @ g[:3, :3])[[1, 0], 0])
                 g = nom @ G.make_T(G.rot_z(yaw), np.zeros(3))
         # yaw: the nearest equivalent of the learned one to the part's present yaw (symmetric parts)
@@ -327,6 +333,10 @@ class Executor:
                               robot, floor_m=surface_beside(R, g, P), scene_points=self._scene_points())
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
+            pts = self._scene_points()
+            log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "
+                      "%d scene points", P, _attempt + 1, math.degrees(plan.yaw_changed_rad),
+                      1e3 * plan.T_part_tcp[2, 3], 0 if pts is None else len(pts))
             T_grasp = T_b_part @ plan.T_part_tcp
             T_hover = T_grasp.copy()
             T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]

@@ -68,10 +68,12 @@ def test_shaft_is_inserted_into_its_hole_from_1mm_observations(cell, seed):
 
 def test_shaft_goal_read_high_is_found_by_force(cell):
     """A shaft standing in its hole shows only its upper part: its learned goal height can be ~10 mm high (demo
-    501: shaft2 +9.8 mm). The insertion finds the bottom by force below the expected seat and seats it."""
+    501: shaft2 +9.8 mm). Without the CAD refinement of the goal, the insertion finds the bottom by force below
+    the expected seat and seats it."""
     ex = _executor(cell, sigma_m=0.0003, sigma_deg=0.3, seed=2)
+    ex.cfg.snap_goal_to_cad = False
     proc = ex.skill.procedures[0]
-    proc.goal_pose = proc.goal_pose @ G.make_T(np.eye(3), [0.0, 0.0, 0.009])  # beyond the 4 mm CAD snap
+    proc.goal_pose = proc.goal_pose @ G.make_T(np.eye(3), [0.0, 0.0, 0.009])
     out = ex.run_procedure(0)
     cell.step_seconds(1.0)
     score = score_procedure(cell, "shaft1", "baseplate")
@@ -80,6 +82,21 @@ def test_shaft_goal_read_high_is_found_by_force(cell):
     # let go at the bottom, not dropped from the learned height: where it believes it let go is where it is
     T_true = G.invert(cell.robot.T_world_base) @ cell.T_world("shaft1")
     assert abs(ex.placed["shaft1"][2, 3] - T_true[2, 3]) < 0.0015
+
+
+def test_learned_goal_read_high_along_the_axis_is_refined_to_the_cad_seat(cell):
+    """Demo 501 learned shaft2's goal 9.8 mm high (a standing shaft reads high from above); within 4 mm across the
+    axis and up to the insertion's overtravel along it, the goal is the CAD mounted pose (its yaw kept); a goal
+    15 mm high, or 5 mm off across the axis, is not the CAD's and stays as learned."""
+    ex = _executor(cell)
+    proc = ex.skill.procedures[0]
+    nom = ex.spec.parts["shaft1"].T_ref_part
+    seen = {k: o.T_base_part for k, o in ex.observer.observe(["shaft1", "baseplate"]).items()}
+    for shift, snapped in (([0.001, 0.0, 0.0098], True), ([0.0, 0.0, 0.015], False), ([0.005, 0.0, 0.0], False)):
+        proc.goal_pose = nom @ G.make_T(G.rot_z(0.3), shift)
+        g = ex._goal(proc, seen["baseplate"], seen["shaft1"], seen)
+        err = np.linalg.norm(g[:3, 3] - nom[:3, 3])
+        assert (err < 1e-9) == snapped, (shift, err)
 
 
 class _ObstacleOnThePath:
