@@ -36,6 +36,9 @@ from pipeline.product import CAD_DIR
 
 TIP_CLEARANCE_M = 0.002  # fingertips above the part's bottom face
 PAD_MARGIN_M = 0.003  # free space kept between a pad and a neighbouring part, sideways
+POINTS_MARGIN_M = 0.006  # … and between a finger or the palm and what the camera sees standing beside the part: a
+# neighbour's edge (a gear's teeth) gives few and blurred depth points; 3 mm let the finger come down 4 mm onto gear2's
+# teeth (3 points in the box, 13 within 6 mm; bench seed 7100, 37 N)
 PAD_MARGIN_Z_M = 0.001  # and along the axis (the fingertips stop TIP_CLEARANCE_M above the seat's face)
 OPEN_MARGIN_M = 0.010  # pre-grasp opening beyond the part's width, per side (the part may be ~2 mm off)
 RELEASE_MARGIN_M = 0.004  # opening to release it at the goal, per side (next to mounted neighbours)
@@ -159,12 +162,13 @@ def _free_of_points(T_part_tcp, width_m, robot_spec, pts_part: np.ndarray | None
     X = G.transform_points(G.invert(T_part_tcp), pts_part)  # TCP frame: +Z towards the part, Y across the jaws
     z_tip = robot_spec.fingertip_below_tcp_m
     up = (X[:, 2] < z_tip - 0.0015) & (X[:, 2] > z_tip - 0.08)  # above the fingertips (TCP +Z points down)
-    side = (np.abs(X[:, 1]) > 0.5 * width_m + 0.002) & (np.abs(X[:, 1]) < 0.5 * width_m + FINGER_OUT_M + PAD_MARGIN_M)
-    along = np.abs(X[:, 0]) < FINGER_HALF_WIDTH_M + PAD_MARGIN_M
+    m = POINTS_MARGIN_M
+    side = (np.abs(X[:, 1]) > 0.5 * width_m + 0.002) & (np.abs(X[:, 1]) < 0.5 * width_m + FINGER_OUT_M + m)
+    along = np.abs(X[:, 0]) < FINGER_HALF_WIDTH_M + m
     # the palm the fingers hang from: 60 × 180 mm, from 50 to 130 mm above the TCP (assets/robots/ur5_2f140.urdf);
     # a 79 mm box 7 cm beside a gear was hit by it (bench seed 7100, 40 N)
-    palm = ((X[:, 2] < -PALM_BELOW_TCP_M[0] + PAD_MARGIN_M) & (X[:, 2] > -PALM_BELOW_TCP_M[1])
-            & (np.abs(X[:, 0]) < PALM_HALF_M[0] + PAD_MARGIN_M) & (np.abs(X[:, 1]) < PALM_HALF_M[1] + PAD_MARGIN_M))
+    palm = ((X[:, 2] < -PALM_BELOW_TCP_M[0] + m) & (X[:, 2] > -PALM_BELOW_TCP_M[1])
+            & (np.abs(X[:, 0]) < PALM_HALF_M[0] + m) & (np.abs(X[:, 1]) < PALM_HALF_M[1] + m))
     return int(np.count_nonzero(up & side & along)) < min_points and int(np.count_nonzero(palm)) < min_points
 
 

@@ -105,3 +105,24 @@ def test_open_fingers_come_down_where_the_camera_sees_nothing_standing(robot):
     assert not plan.reason and abs(plan.yaw_changed_rad) > math.radians(20)
     y = plan.T_part_tcp[:2, 1]  # the new finger line points away from the box (+Y of the part)
     assert abs(y[1]) < math.cos(math.radians(20))
+
+
+def test_a_neighbours_sparse_edge_beside_the_finger_turns_the_finger_line(robot):
+    """A gear lying next to the one to pick, its toothed rim reaching into a finger's footprint: the camera gives only a
+    few points of its teeth there (bench seed 7100: 3 points in the finger's box, 7 within 6 mm of it; 37 N when the
+    finger came down on them). Those points, placed as measured, turn the finger line away."""
+    T_b_part = G.make_T(np.eye(3), [0.45, 0.2, 0.0])
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.012])
+    rng = np.random.default_rng(1)
+    table = np.column_stack([rng.uniform(0.35, 0.55, 4000), rng.uniform(0.1, 0.3, 4000), rng.normal(0, 5e-4, 4000)])
+    learned = _learned(math.pi / 2, 0.005)  # fingers along the part's ±Y
+    plan0 = plan_grasp("gear1", learned, T_b_part, T_b_goal, {}, robot, scene_points=table)
+    assert not plan0.reason and plan0.yaw_changed_rad == 0.0
+    # the +Y finger's outer corner when opened, in the part frame: x = -15 mm, y = open half-width + 18 mm
+    y_far = 0.5 * plan0.open_width_m + 0.018
+    xy = np.array([[-0.013, y_far - 0.002], [-0.010, y_far - 0.001], [-0.014, y_far - 0.004],  # in the box
+                   [-0.0185, y_far + 0.001], [-0.019, y_far - 0.003], [-0.012, y_far + 0.0045],  # 3-6 mm beyond
+                   [-0.018, y_far + 0.004]])
+    rim = np.column_stack([0.45 + xy[:, 0], 0.2 + xy[:, 1], np.full(len(xy), 0.010)])  # on its top, 10 mm up
+    plan = plan_grasp("gear1", learned, T_b_part, T_b_goal, {}, robot, scene_points=np.vstack([table, rim]))
+    assert not plan.reason and abs(plan.yaw_changed_rad) >= math.radians(5)
