@@ -26,6 +26,7 @@ from pipeline import geometry as G  # noqa: E402
 from pipeline.imitation.skill import load_skill  # noqa: E402
 from pipeline.reproduction.batch import camera_observer_factory  # noqa: E402
 from pipeline.reproduction.executor import ExecConfig, Executor  # noqa: E402
+from pipeline.reproduction.grasp import part_shape  # noqa: E402
 from pipeline.reproduction.scenarios import build_case  # noqa: E402
 from pipeline.scoring import score_procedure  # noqa: E402
 
@@ -90,8 +91,11 @@ def main() -> None:
             T_tcp_part = G.invert(ex.robot.T_world_tcp()) @ cell.T_world(proc.target)
             e_ref = 1e3 * (b["T_base_ref"][:3, 3] - T_b_ref[:3, 3])
             e_hand = 1e3 * (G.invert(b["T_part_tcp"])[:3, 3] - T_tcp_part[:3, 3])
-            print(f"    at insert: reference error (base) {np.round(e_ref, 1)} mm, part in hand error (tcp) "
-                  f"{np.round(e_hand, 1)} mm", flush=True)
+            top = np.array([0.0, 0.0, part_shape(proc.reference).height_m, 1.0])  # the reference's top on its axis
+            e_top = 1e3 * (b["T_base_ref"] @ top - T_b_ref @ top)[:3]
+            tilt = np.degrees(G.axis_tilt(b["T_base_ref"][:3, :3], T_b_ref[:3, :3]))
+            print(f"    at insert: reference error (base) {np.round(e_ref, 1)} mm, at its top {np.round(e_top, 1)} mm, "
+                  f"tilt {tilt:.1f}°; part in hand error (tcp) {np.round(e_hand, 1)} mm", flush=True)
 
     ex.events = Diag()
     for i, proc in enumerate(skill.procedures):

@@ -36,9 +36,10 @@ from pipeline.product import CAD_DIR
 
 TIP_CLEARANCE_M = 0.002  # fingertips above the part's bottom face
 PAD_MARGIN_M = 0.003  # free space kept between a pad and a neighbouring part, sideways
-POINTS_MARGIN_M = 0.006  # … and between a finger or the palm and what the camera sees standing beside the part: a
-# neighbour's edge (a gear's teeth) gives few and blurred depth points; 3 mm let the finger come down 4 mm onto gear2's
-# teeth (3 points in the box, 13 within 6 mm; bench seed 7100, 37 N)
+POINTS_MARGIN_M = 0.010  # … and between a finger or the palm and what the camera sees standing beside the part:
+# an object's edge gives few and blurred depth points (bench seed 7100: gear2's teeth 3 points in the finger's box,
+# 7 within 6 mm, 37 N when the finger came down on them; a 74 mm cylinder's rim 2 in the box, 4 within 6 mm, 13
+# within 10 mm, 96 N)
 PAD_MARGIN_Z_M = 0.001  # and along the axis (the fingertips stop TIP_CLEARANCE_M above the seat's face)
 OPEN_MARGIN_M = 0.010  # pre-grasp opening beyond the part's width, per side (the part may be ~2 mm off)
 RELEASE_MARGIN_M = 0.004  # opening to release it at the goal, per side (next to mounted neighbours)
