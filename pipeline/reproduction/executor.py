@@ -267,6 +267,22 @@ class Executor:
                 out.append(float(T[2, 3] + part_shape(name).height_m))
         return out
 
+    def _supports(self, proc) -> list[str]:
+        """Parts of the CAD chain (besides the reference) whose top is the target's seat under its footprint:
+        gear3 rests on gear2. Without them in place the target cannot be mounted (bench seed 7104: gear2 missed,
+        gear3 let go 12 mm below its seat)."""
+        out = []
+        T_plate_goal = self.spec.T_base_part_mounted(proc.target)
+        r = part_shape(proc.target).radius_m
+        for name in self.spec.parts:
+            if name in (proc.target, proc.reference, "baseplate"):
+                continue
+            T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
+            if (np.linalg.norm(T[:2, 3]) < 0.5 * (r + part_shape(name).radius_m)
+                    and abs(T[2, 3] + part_shape(name).height_m) < 0.001):
+                out.append(name)
+        return out
+
     def _contact_heights(self, proc, g: np.ndarray) -> tuple[float, ...]:
         """Heights above the seat of the tops of mounted neighbours that overlap the target's footprint at the
         goal (a mating gear's teeth): where the insertion may meet something besides its reference."""
@@ -385,13 +401,15 @@ class Executor:
         mark = lambda name: out.phases_s.__setitem__(name, round(self.cell.t_s, 3))  # noqa: E731
         servo.sync()
         targets = [q.target for q in self.skill.procedures]
-        if R in targets and R not in self.mounted:
-            T_seen = self._seen_in_place(self.skill.procedures[targets.index(R)])
-            if T_seen is None:
-                raise ProcedureFailed(f"its reference {R} was not assembled")
-            log.info("%s (failed earlier) is seen in place: going on", R)
-            self.mounted.append(R)
-            self.placed[R] = T_seen
+        for S in (R, *self._supports(proc)):
+            if S in targets and S not in self.mounted:
+                T_seen = self._seen_in_place(self.skill.procedures[targets.index(S)])
+                if T_seen is None:
+                    what = "its reference" if S == R else f"{S}, which {P} rests on,"
+                    raise ProcedureFailed(f"{what} {S} was not assembled" if S == R else f"{what} was not assembled")
+                log.info("%s (failed earlier) is seen in place: going on", S)
+                self.mounted.append(S)
+                self.placed[S] = T_seen
         self.monitor.rebase("observe")  # empty gripper
         self._event("observe")
         labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]

@@ -207,3 +207,16 @@ def test_gear_onto_a_mounted_shaft_read_high_seats():
         assert score.success, score
     finally:
         c.close()
+
+
+def test_a_gear_whose_support_failed_is_not_attempted(cell):
+    """gear3 rests on gear2 (CAD chain): when gear2 was not assembled (and is not seen in place), gear3's procedure
+    fails before any motion, naming gear2 (bench seed 7104: gear3 was let go 12 mm below its seat)."""
+    ex = Executor(cell, GroundTruthObserver(cell), synthetic_skill(["gear2", "gear3"]), ExecConfig())
+    proc = ex.skill.procedures[1]
+    assert ex._supports(proc) == ["gear2"]
+    assert ex._supports(ex.skill.procedures[0]) == []  # gear2 rests on the plate, which is no procedure's target
+    ex.mounted = ["shaft2"]
+    out = ex.run_procedure(1)
+    assert out.status == "failed" and "gear2, which gear3 rests on," in out.reason, out
+    assert "grasp" not in out.phases_s  # it never went for gear3
