@@ -65,8 +65,14 @@ class InsertConfig:
     stuck_s: float = 0.6
     stuck_progress_m: float = 0.0002
     yaw_speed_rad_s: float = 0.12
-    spiral_radius_m: float = 0.0015
-    spiral_s: float = 4.0
+    # A part landing flat beside the entry (further off than the ~2 mm the two 1 mm chamfers capture) is found by an
+    # Archimedean spiral out to spiral_radius_m, spiral_turns turns (pitch 1 mm) in spiral_s: gears landed 3.9 mm off
+    # on a mounted shaft's top (a lean the camera underestimates; bench seeds 7001/7003/7101); 1.5 mm did not reach.
+    spiral_radius_m: float = 0.004
+    spiral_turns: float = 4.0
+    spiral_s: float = 8.0
+    spiral_found_m: float = 0.0005  # the part went this far down during the spiral: found, the spiral stops there
+    fine_spiral_radius_m: float = 0.0015  # a second, small spiral if it then sticks on the entry's chamfer
     timeout_s: float = 20.0
     press_s: float = 0.3  # hold the push this long once seated
     seat_still_s: float = 0.15  # pressing without progress this long at the seat: seated
@@ -125,7 +131,9 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
     best_h, best_t = math.inf, 0.0
     search: list[tuple[str, float]] = []  # remaining search moves
     searched = 0.0
-    spiral_t = None
+    spiral_t, spiral_h, spiral_r = None, 0.0, cfg.spiral_radius_m
+    spirals = [cfg.spiral_radius_m]  # the searches left: wide first; after it finds the entry, one fine one
+    max_off = cfg.max_offset_m
     peak = 0.0
     n_max = int(cfg.timeout_s / dt)
     status = "timeout"
@@ -161,8 +169,8 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             if yaw_search_rad and searched == 0.0:
                 search = [("yaw", yaw_search_rad), ("yaw", -yaw_search_rad), ("yaw", 0.0)]
                 searched = yaw_search_rad
-            elif spiral_t is None and searched >= 0.0:
-                spiral_t, searched = t, -1.0  # searched < 0: spiral used
+            elif spiral_t is None and spirals:
+                spiral_t, spiral_h, spiral_r = t, h_meas, spirals.pop(0)
             elif release_engaged_m is not None and h_meas < contact_height_m - release_engaged_m:
                 status = "released_engaged"
                 break
@@ -192,25 +200,32 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
         # bore guides the part and a stiff loop only chatters against it (measured: growing 10-20 N
         # oscillations with a seated gear), so there it only slowly relieves what is left.
         k_lat = cfg.k_lateral_m_s_n if h > contact_height_m - cfg.slow_zone_m else cfg.k_lateral_inside_m_s_n
-        v_lat = k_lat * f_lat
+        # while spiralling over a flat face, the lateral force is the face's friction against the search's own motion:
+        # complying with it would undo the search (measured: a shaft 3.5 mm beside its hole never got there)
+        v_lat = k_lat * f_lat if spiral_t is None else np.zeros(3)
         nv = np.linalg.norm(v_lat)
         if nv > cfg.max_lateral_speed_m_s:
             v_lat *= cfg.max_lateral_speed_m_s / nv
         offset = offset + v_lat * dt
         no = np.linalg.norm(offset)
-        if no > cfg.max_offset_m:
-            offset *= cfg.max_offset_m / no
+        if no > max_off:
+            offset *= max_off / no
         spiral = np.zeros(3)
-        if spiral_t is not None:  # Archimedean spiral (3 turns) about the compliant offset, in the plane ⟂ a
+        if spiral_t is not None:  # Archimedean spiral about the compliant offset, in the plane ⟂ a
             s = (t - spiral_t) / cfg.spiral_s
-            if s >= 1.0:
-                spiral_t, best_t = None, t
-            else:
-                e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-                e1 /= np.linalg.norm(e1)
-                e2 = np.cross(a, e1)
-                ang = 6 * math.pi * s
-                spiral = cfg.spiral_radius_m * s * (math.cos(ang) * e1 + math.sin(ang) * e2)
+            e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(a, e1)
+            ang = 2 * math.pi * cfg.spiral_turns * s
+            spiral = spiral_r * min(s, 1.0) * (math.cos(ang) * e1 + math.sin(ang) * e2)
+            if s >= 1.0 or h_meas < spiral_h - cfg.spiral_found_m:
+                if s < 1.0 and spiral_r > cfg.fine_spiral_radius_m:
+                    spirals = [cfg.fine_spiral_radius_m]  # on the entry's chamfer, maybe caught on its edge
+                # done, or the entry is found (the part dropped onto the chamfer): stay where it is, the lateral
+                # admittance takes over (going on around would drag the engaged part across the bore)
+                offset = offset + (spiral if s < 1.0 else 0.0)
+                max_off = max(max_off, float(np.linalg.norm(offset)))  # where it was found is allowed
+                spiral, spiral_t, best_t = np.zeros(3), None, t
         if search:  # turn towards the next yaw of the tooth-phase search at a slow rate
             kind, target = search[0]
             step = cfg.yaw_speed_rad_s * dt
@@ -236,5 +251,5 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
                 status = COLLISION
                 break
     h_meas = float((servo.T_measured()[:3, 3] - T_seat[:3, 3]) @ a)
-    return InsertResult(status, h_meas, peak, servo.robot.dt * (k + 1), abs(searched) if searched > 0 else 0.0,
+    return InsertResult(status, h_meas, peak, servo.robot.dt * (k + 1), searched,
                         float(np.linalg.norm(offset)))

@@ -99,6 +99,20 @@ def test_learned_goal_read_high_along_the_axis_is_refined_to_the_cad_seat(cell):
         assert (err < 1e-9) == snapped, (shift, err)
 
 
+def test_shaft_landing_beside_its_hole_finds_it_by_the_spiral_search(cell):
+    """The part lands flat 3.5 mm beside the entry, beyond what the two 1 mm chamfers capture (gears landed 3.9 mm off
+    on a mounted shaft's top, bench seeds 7001/7003/7101): stuck, it spirals out until it drops in, and seats."""
+    ex = _executor(cell, sigma_m=0.0002, sigma_deg=0.2, seed=3)
+    ex.cfg.snap_goal_to_cad = False
+    proc = ex.skill.procedures[0]
+    proc.goal_pose = G.make_T(np.eye(3), [0.0025, -0.0025, 0.0]) @ proc.goal_pose  # 3.5 mm off across the axis
+    out = ex.run_procedure(0)
+    cell.step_seconds(1.0)
+    score = score_procedure(cell, "shaft1", "baseplate")
+    assert out.status == "released" and not out.collision, out
+    assert score.success, score
+
+
 class _ObstacleOnThePath:
     """When the transport starts (part in hand), a fixed column appears halfway between the part and its goal."""
 
