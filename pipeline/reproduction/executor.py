@@ -126,6 +126,27 @@ class Executor:
         points = getattr(self.observer, "points", None)
         return points() if callable(points) else None
 
+    def _on_table(self, name: str, T: np.ndarray) -> np.ndarray:
+        """An upright part standing on the table rests on it: its bottom (its frame's origin) is at the height of the
+        table around it, measured in the camera's points in a ring beside the part (the lowest surface there; within
+        2 cm of the estimate). Seen from above, a standing shaft's height read 10.9 mm low (bench seed 7006: the grasp
+        would have put the fingertips into the table)."""
+        pts = self._scene_points()
+        if pts is None or not len(pts):
+            return T
+        r = part_shape(name).radius_m
+        d = np.linalg.norm(pts[:, :2] - T[:2, 3], axis=1)
+        z = pts[(d > r + 0.005) & (d < r + 0.03), 2]
+        if len(z) < 30:
+            return T
+        lo = np.percentile(z, 10)
+        z_table = float(np.median(z[z < lo + 0.004]))
+        if abs(z_table - T[2, 3]) > 0.02:
+            return T
+        T = T.copy()
+        T[2, 3] = z_table
+        return T
+
     def _upright(self, T: np.ndarray) -> np.ndarray:
         return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg))
 
@@ -371,7 +392,7 @@ class Executor:
                 # gap check below tells a miss)
                 log.info("%s hidden at the pre-grasp pose: grasping at the estimate from before the approach", P)
                 break
-            T_new = self._upright(again[P].T_base_part)
+            T_new = self._on_table(P, self._upright(again[P].T_base_part))
             if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) < cfg.reobserve_move_m:
                 break
             seen[P] = T_new  # it moved (someone took it): plan the grasp again
@@ -419,6 +440,7 @@ class Executor:
         seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted, plate) for k, o in obs.items()}
         if P not in seen:
             raise ProcedureFailed(f"{P} not found by the camera")
+        seen[P] = self._on_table(P, seen[P])
         if R not in seen and R in self.placed:
             # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
             # again from where it was let go; failing that, that pose is the best knowledge there is

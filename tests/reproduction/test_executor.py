@@ -234,3 +234,22 @@ def test_a_gear_whose_support_failed_is_not_attempted(cell):
     out = ex.run_procedure(1)
     assert out.status == "failed" and "gear2, which gear3 rests on," in out.reason, out
     assert "grasp" not in out.phases_s  # it never went for gear3
+
+
+def test_a_part_standing_on_the_table_is_put_on_the_table_seen_around_it(cell):
+    """A standing shaft's height read 10.9 mm low from above (bench seed 7006). The table around it, in the camera's
+    points, says where its bottom is; a neighbour standing in the ring does not lift it; an estimate more than 2 cm
+    off the table, or no points, is left as it is."""
+    ex = _executor(cell)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([0.30, 0.15], [0.50, 0.35], (20000, 2))
+    table = np.column_stack([xy, rng.normal(0.0, 7e-4, len(xy))])
+    block = np.column_stack([rng.uniform(0.41, 0.43, 300), rng.uniform(0.24, 0.26, 300), np.full(300, 0.03)])
+    ex._scene_points = lambda: np.vstack([table, block])
+    T = G.make_T(G.rot_z(0.3), [0.40, 0.25, -0.0109])
+    assert ex._on_table("shaft2", T)[2, 3] == pytest.approx(0.0, abs=6e-4)
+    np.testing.assert_allclose(ex._on_table("shaft2", T)[:3, :3], T[:3, :3])
+    far = G.make_T(np.eye(3), [0.40, 0.25, 0.05])
+    np.testing.assert_allclose(ex._on_table("shaft2", far), far)
+    ex._scene_points = lambda: None
+    np.testing.assert_allclose(ex._on_table("shaft2", T), T)
