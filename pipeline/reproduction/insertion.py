@@ -73,7 +73,9 @@ class InsertConfig:
     spiral_s: float = 8.0
     spiral_found_m: float = 0.0005  # the part went this far down during the spiral: found, the spiral stops there
     fine_spiral_radius_m: float = 0.0015  # a second, small spiral if it then sticks on the entry's chamfer
-    timeout_s: float = 20.0
+    spiral_push_n: float = 1.0  # light while sliding over a face: at 2 N the face's friction turned a held gear 6°
+    # about the pads' line (bench seed 7001)
+    timeout_s: float = 30.0  # a tooth-phase search (~3 s), a wide (8 s) and a fine (4 s) spiral fit in it
     press_s: float = 0.3  # hold the push this long once seated
     seat_still_s: float = 0.15  # pressing without progress this long at the seat: seated
     overtravel_m: float = 0.012  # how far below the expected seat it may look for the bottom (see the docstring)
@@ -166,7 +168,12 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             if h_meas <= cfg.bottom_tol_m:
                 status = "bottomed"
                 break
-            if yaw_search_rad and searched == 0.0:
+            on_top = abs(h_meas - contact_height_m) < cfg.slow_zone_m and spirals == [cfg.spiral_radius_m]
+            if on_top and spiral_t is None:
+                # stuck where it first meets the reference (a gear on its shaft's top, a shaft on the plate beside its
+                # hole): off the entry, which a spiral finds; the tooth phase matters only at the mate's teeth
+                spiral_t, spiral_h, spiral_r = t, h_meas, spirals.pop(0)
+            elif yaw_search_rad and searched == 0.0:
                 search = [("yaw", yaw_search_rad), ("yaw", -yaw_search_rad), ("yaw", 0.0)]
                 searched = yaw_search_rad
             elif spiral_t is None and spirals:
@@ -185,7 +192,7 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             speed = cfg.slow_speed_m_s
         else:
             speed = cfg.free_speed_m_s if h > contact_height_m else cfg.inside_speed_m_s
-        push = cfg.search_push_n if (search or spiral_t is not None) else cfg.push_n
+        push = cfg.search_push_n if search else cfg.spiral_push_n if spiral_t is not None else cfg.push_n
         if f_ax < cfg.touch_n:
             v_ax = -speed
         else:
