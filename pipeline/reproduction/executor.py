@@ -127,10 +127,12 @@ class Executor:
         return points() if callable(points) else None
 
     def _on_table(self, name: str, T: np.ndarray) -> np.ndarray:
-        """An upright part standing on the table rests on it: its bottom (its frame's origin) is at the height of the
-        table around it, measured in the camera's points in a ring beside the part (the lowest surface there; within
-        2 cm of the estimate). Seen from above, a standing shaft's height read 10.9 mm low (bench seed 7006: the grasp
-        would have put the fingertips into the table)."""
+        """An upright part standing on the table is not below it: its bottom (its frame's origin) is raised to the
+        height of the table around it, measured in the camera's points in a ring beside the part (the lowest surface
+        there; within 2 cm of the estimate). Seen from above, a standing shaft's height read 10.9 mm low (bench seed
+        7006: the grasp would have put the fingertips into the table). An estimate above the table is kept: lowering
+        it is what could put the fingertips into the table (an interference case, 7205, hit it with 483 N after a
+        two-sided correction; not traced further)."""
         pts = self._scene_points()
         if pts is None or not len(pts):
             return T
@@ -141,7 +143,7 @@ class Executor:
             return T
         lo = np.percentile(z, 10)
         z_table = float(np.median(z[z < lo + 0.004]))
-        if abs(z_table - T[2, 3]) > 0.02:
+        if not 0.0 < z_table - T[2, 3] < 0.02:
             return T
         T = T.copy()
         T[2, 3] = z_table

@@ -238,8 +238,8 @@ def test_a_gear_whose_support_failed_is_not_attempted(cell):
 
 def test_a_part_standing_on_the_table_is_put_on_the_table_seen_around_it(cell):
     """A standing shaft's height read 10.9 mm low from above (bench seed 7006). The table around it, in the camera's
-    points, says where its bottom is; a neighbour standing in the ring does not lift it; an estimate more than 2 cm
-    off the table, or no points, is left as it is."""
+    points, raises its bottom onto the table; a neighbour standing in the ring does not lift it further; an estimate
+    above the table, more than 2 cm below it, or without points, is left as it is."""
     ex = _executor(cell)
     rng = np.random.default_rng(0)
     xy = rng.uniform([0.30, 0.15], [0.50, 0.35], (20000, 2))
@@ -251,5 +251,7 @@ def test_a_part_standing_on_the_table_is_put_on_the_table_seen_around_it(cell):
     np.testing.assert_allclose(ex._on_table("shaft2", T)[:3, :3], T[:3, :3])
     far = G.make_T(np.eye(3), [0.40, 0.25, 0.05])
     np.testing.assert_allclose(ex._on_table("shaft2", far), far)
+    high = G.make_T(np.eye(3), [0.40, 0.25, 0.003])  # above the table: kept (lowering it could hit the table)
+    np.testing.assert_allclose(ex._on_table("shaft2", high), high)
     ex._scene_points = lambda: None
     np.testing.assert_allclose(ex._on_table("shaft2", T), T)
