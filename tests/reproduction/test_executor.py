@@ -144,31 +144,39 @@ def test_obstacle_on_the_planned_path_triggers_the_10N_reaction(cell):
     np.testing.assert_allclose(f_fast, cell.robot.ft_reading()[0], atol=1e-9)  # the fast reading is the robot's
 
 
-def test_gear_landing_tooth_on_tooth_finds_the_phase_and_seats():
-    """The mate's tooth phase misread by half a tooth: gear2 lands with its teeth on gear1's. The held gear must
-    not pivot in the pads (regression: it tilted 6.6° and was let go on the mate's teeth, +5 mm); the tooth-phase
-    search turns it until it drops, and it seats."""
-    from gt_helpers import SPEC, mounted_layout
+def _onto_assembled(target: str, reference: str, done: list[str], yaw: float, **observer) -> tuple:
+    """``target`` from the table (at yaw ``yaw``) onto a plate with ``done`` mounted (CAD chain), observed by a
+    GroundTruthObserver(**observer): (outcome, score after 1 s)."""
+    from gt_helpers import mounted_layout
 
     c = Cell(CellConfig(robot=RobotConfig(control_hz=120.0),
                         camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)))
     try:
         c.add_part("baseplate", T_PLATE, fixed=True)
-        for k, T in mounted_layout(["gear0", "shaft1", "gear1", "shaft2"], T_PLATE).items():
+        for k, T in mounted_layout(done, T_PLATE).items():
             allow_sleep(c, c.add_part(k, T))
-        allow_sleep(c, c.add_part("gear2", G.make_T(G.rot_z(0.7), [0.40, 0.25, 0.0003])))
+        allow_sleep(c, c.add_part(target, G.make_T(G.rot_z(yaw), [0.40, 0.25, 0.0003])))
         c.step(60)
-        obs = GroundTruthObserver(c, 0.0003, math.radians(0.3), seed=1,
-                                  yaw_bias={"gear1": math.pi / SPEC.parts["gear1"].teeth})
-        ex = Executor(c, obs, synthetic_skill(["gear2"]), ExecConfig())
-        ex.mounted = ["gear0", "shaft1", "gear1", "shaft2"]
+        ex = Executor(c, GroundTruthObserver(c, **observer), synthetic_skill([target]), ExecConfig())
+        ex.mounted = list(done)
         out = ex.run_procedure(0)
         c.step_seconds(1.0)
-        score = score_procedure(c, "gear2", "shaft2")
-        assert out.status == "released" and not out.collision, out
-        assert score.success, score
+        return out, score_procedure(c, target, reference)
     finally:
         c.close()
+
+
+def test_gear_landing_tooth_on_tooth_finds_the_phase_and_seats():
+    """The mate's tooth phase misread by half a tooth: gear2 lands with its teeth on gear1's. The held gear must
+    not pivot in the pads (regression: it tilted 6.6° and was let go on the mate's teeth, +5 mm); the tooth-phase
+    search turns it until it drops, and it seats."""
+    from gt_helpers import SPEC
+
+    out, score = _onto_assembled("gear2", "shaft2", ["gear0", "shaft1", "gear1", "shaft2"], 0.7, sigma_m=0.0003,
+                                 sigma_rad=math.radians(0.3), seed=1,
+                                 yaw_bias={"gear1": math.pi / SPEC.parts["gear1"].teeth})
+    assert out.status == "released" and not out.collision, out
+    assert score.success, score
 
 
 @pytest.mark.slow
@@ -201,26 +209,10 @@ def test_gear_onto_a_mounted_shaft_read_high_seats():
     """A shaft standing in its hole, seen from above, reads high along its axis (9.8-12.5 mm, bench seeds
     7000/7001): gear1 was let go that far above its seat and wedged on gear0's teeth. Where a mounted shaft
     stands is its hole's on the observed plate, so gear1 seats although every view of shaft1 is 10 mm high."""
-    from gt_helpers import mounted_layout
-
-    c = Cell(CellConfig(robot=RobotConfig(control_hz=120.0),
-                        camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)))
-    try:
-        c.add_part("baseplate", T_PLATE, fixed=True)
-        for k, T in mounted_layout(["gear0", "shaft1"], T_PLATE).items():
-            allow_sleep(c, c.add_part(k, T))
-        allow_sleep(c, c.add_part("gear1", G.make_T(G.rot_z(0.4), [0.40, 0.25, 0.0003])))
-        c.step(60)
-        obs = GroundTruthObserver(c, 0.0003, math.radians(0.3), seed=2, bias=[0.0, 0.0, 0.010], bias_for={"shaft1"})
-        ex = Executor(c, obs, synthetic_skill(["gear1"]), ExecConfig())
-        ex.mounted = ["gear0", "shaft1"]
-        out = ex.run_procedure(0)
-        c.step_seconds(1.0)
-        score = score_procedure(c, "gear1", "shaft1")
-        assert out.status == "released" and not out.collision, out
-        assert score.success, score
-    finally:
-        c.close()
+    out, score = _onto_assembled("gear1", "shaft1", ["gear0", "shaft1"], 0.4, sigma_m=0.0003,
+                                 sigma_rad=math.radians(0.3), seed=2, bias=[0.0, 0.0, 0.010], bias_for={"shaft1"})
+    assert out.status == "released" and not out.collision, out
+    assert score.success, score
 
 
 def test_a_gear_whose_support_failed_is_not_attempted(cell):
