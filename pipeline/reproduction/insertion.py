@@ -72,7 +72,11 @@ class InsertConfig:
     spiral_turns: float = 4.0
     spiral_s: float = 8.0
     spiral_found_m: float = 0.0005  # the part went this far down during the spiral: found, the spiral stops there
-    fine_spiral_radius_m: float = 0.0015  # a second, small spiral if it then sticks on the entry's chamfer
+    # The fine spiral (session 4's: 3 turns in 4 s, compliant, search push) for a part stuck in the entry's chamfer, or
+    # after the wide one found the entry (a wide one there dragged a shaft 1.9 mm into its hole: stuck, seed 7000)
+    fine_spiral_radius_m: float = 0.0015
+    fine_spiral_turns: float = 3.0
+    fine_spiral_s: float = 4.0
     spiral_push_n: float = 1.0  # light while sliding over a face: at 2 N the face's friction turned a held gear 6°
     # about the pads' line (bench seed 7001)
     timeout_s: float = 30.0  # a tooth-phase search (~3 s), a wide (8 s) and a fine (4 s) spiral fit in it
@@ -134,7 +138,8 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
     search: list[tuple[str, float]] = []  # remaining search moves
     searched = 0.0
     spiral_t, spiral_h, spiral_r = None, 0.0, cfg.spiral_radius_m
-    spirals = [cfg.spiral_radius_m]  # the searches left: wide first; after it finds the entry, one fine one
+    spirals = [cfg.fine_spiral_radius_m]  # the spiral searches left (wide ones are started on the face only)
+    wide_used = False
     max_off = cfg.max_offset_m
     peak = 0.0
     n_max = int(cfg.timeout_s / dt)
@@ -168,11 +173,12 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             if h_meas <= cfg.bottom_tol_m:
                 status = "bottomed"
                 break
-            on_top = abs(h_meas - contact_height_m) < cfg.slow_zone_m and spirals == [cfg.spiral_radius_m]
+            # on the face it first meets (not yet in its entry's chamfer)
+            on_top = -0.0005 < h_meas - contact_height_m < cfg.slow_zone_m and not wide_used
             if on_top and spiral_t is None:
                 # stuck where it first meets the reference (a gear on its shaft's top, a shaft on the plate beside its
                 # hole): off the entry, which a spiral finds; the tooth phase matters only at the mate's teeth
-                spiral_t, spiral_h, spiral_r = t, h_meas, spirals.pop(0)
+                spiral_t, spiral_h, spiral_r, wide_used = t, h_meas, cfg.spiral_radius_m, True
             elif yaw_search_rad and searched == 0.0:
                 search = [("yaw", yaw_search_rad), ("yaw", -yaw_search_rad), ("yaw", 0.0)]
                 searched = yaw_search_rad
@@ -192,7 +198,10 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             speed = cfg.slow_speed_m_s
         else:
             speed = cfg.free_speed_m_s if h > contact_height_m else cfg.inside_speed_m_s
-        push = cfg.search_push_n if search else cfg.spiral_push_n if spiral_t is not None else cfg.push_n
+        # searching over the face it met (the wide spiral, and the fine one after it found the entry): light, and
+        # without lateral compliance (see below)
+        on_face = spiral_t is not None and wide_used
+        push = cfg.spiral_push_n if on_face else cfg.search_push_n if (search or spiral_t is not None) else cfg.push_n
         if f_ax < cfg.touch_n:
             v_ax = -speed
         else:
@@ -209,7 +218,7 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
         k_lat = cfg.k_lateral_m_s_n if h > contact_height_m - cfg.slow_zone_m else cfg.k_lateral_inside_m_s_n
         # while spiralling over a flat face, the lateral force is the face's friction against the search's own motion:
         # complying with it would undo the search (measured: a shaft 3.5 mm beside its hole never got there)
-        v_lat = k_lat * f_lat if spiral_t is None else np.zeros(3)
+        v_lat = np.zeros(3) if on_face else k_lat * f_lat
         nv = np.linalg.norm(v_lat)
         if nv > cfg.max_lateral_speed_m_s:
             v_lat *= cfg.max_lateral_speed_m_s / nv
@@ -219,11 +228,11 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             offset *= max_off / no
         spiral = np.zeros(3)
         if spiral_t is not None:  # Archimedean spiral about the compliant offset, in the plane ⟂ a
-            s = (t - spiral_t) / cfg.spiral_s
+            s = (t - spiral_t) / (cfg.spiral_s if on_face else cfg.fine_spiral_s)
             e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
             e1 /= np.linalg.norm(e1)
             e2 = np.cross(a, e1)
-            ang = 2 * math.pi * cfg.spiral_turns * s
+            ang = 2 * math.pi * (cfg.spiral_turns if on_face else cfg.fine_spiral_turns) * s
             spiral = spiral_r * min(s, 1.0) * (math.cos(ang) * e1 + math.sin(ang) * e2)
             if s >= 1.0 or h_meas < spiral_h - cfg.spiral_found_m:
                 if s < 1.0 and spiral_r > cfg.fine_spiral_radius_m:
