@@ -58,6 +58,7 @@ class ExecConfig:
     reobserve_move_m: float = 0.003  # O+ moved more than this at the pre-grasp hover: plan again
     snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
     upright_prior_deg: float = 3.0
+    table_upright_deg: float = 15.0  # the part to pick, standing on the table, is snapped upright within this
     jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
@@ -149,8 +150,8 @@ class Executor:
         T[2, 3] = z_table
         return T
 
-    def _upright(self, T: np.ndarray) -> np.ndarray:
-        return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg))
+    def _upright(self, T: np.ndarray, prior_deg: float | None = None) -> np.ndarray:
+        return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg if prior_deg is None else prior_deg))
 
     def _ref_pose(self, name: str, T: np.ndarray, mounted: bool, T_b_plate: np.ndarray | None = None) -> np.ndarray:
         """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior);
@@ -394,7 +395,7 @@ class Executor:
                 # gap check below tells a miss)
                 log.info("%s hidden at the pre-grasp pose: grasping at the estimate from before the approach", P)
                 break
-            T_new = self._on_table(P, self._upright(again[P].T_base_part))
+            T_new = self._on_table(P, self._upright(again[P].T_base_part, cfg.table_upright_deg))
             if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) < cfg.reobserve_move_m:
                 break
             seen[P] = T_new  # it moved (someone took it): plan the grasp again
@@ -442,7 +443,10 @@ class Executor:
         seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted, plate) for k, o in obs.items()}
         if P not in seen:
             raise ProcedureFailed(f"{P} not found by the camera")
-        seen[P] = self._on_table(P, seen[P])
+        # the part to pick stands on the table on its flat bottom: upright within table_upright_deg (a gear half
+        # hidden by the person's hand was estimated 10° tilted, bench seed 7205: grasped along that axis, a fingertip
+        # went into the table, 512 N)
+        seen[P] = self._on_table(P, self._upright(obs[P].T_base_part, self.cfg.table_upright_deg))
         if R not in seen and R in self.placed:
             # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
             # again from where it was let go; failing that, that pose is the best knowledge there is

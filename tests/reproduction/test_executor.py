@@ -247,3 +247,13 @@ def test_a_part_standing_on_the_table_is_put_on_the_table_seen_around_it(cell):
     np.testing.assert_allclose(ex._on_table("shaft2", high), high)
     ex._scene_points = lambda: None
     np.testing.assert_allclose(ex._on_table("shaft2", T), T)
+
+
+def test_the_part_to_pick_is_taken_upright_within_the_table_prior(cell):
+    """A gear half hidden by the person's hand was estimated 10° tilted on the table (bench seed 7205; grasped along
+    that axis a fingertip went into the table, 512 N). The part to pick stands on its flat bottom: within 15° it is
+    upright; the 3° prior for everything else is left as it was."""
+    ex = _executor(cell)
+    T = G.make_T(G.axis_angle_to_R(np.array([1.0, 0.0, 0.0]), math.radians(10.0)), [0.4, 0.25, 0.0])
+    assert G.axis_tilt(ex._upright(T, ex.cfg.table_upright_deg)[:3, :3], np.eye(3)) < 1e-9
+    assert G.axis_tilt(ex._upright(T)[:3, :3], np.eye(3)) == pytest.approx(math.radians(10.0))
