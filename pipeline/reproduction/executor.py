@@ -102,6 +102,7 @@ class Executor:
         # where it let go of each of them: TCP (forward kinematics) ∘ the part in the hand, T_base_part
         self.placed: dict[str, np.ndarray] = {}
         self.current = -1  # index of the procedure being run
+        self.belief: dict | None = None  # what the insertion acts on (T_base_ref, T_part_tcp, goal), for diagnostics
         self.q_home = np.asarray(self.robot.cfg.q_home, float)
 
     # ------------------------------------------------------------------ helpers
@@ -369,11 +370,11 @@ class Executor:
         for _attempt in range(3):
             T_b_part = seen[P]
             T_b_goal = seen[R] @ g
+            pts = self._scene_points()
             plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
-                              robot, floor_m=surface_beside(R, g, P), scene_points=self._scene_points())
+                              robot, floor_m=surface_beside(R, g, P), scene_points=pts)
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
-            pts = self._scene_points()
             log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "
                       "%d scene points", P, _attempt + 1, math.degrees(plan.yaw_changed_rad),
                       1e3 * plan.T_part_tcp[2, 3], 0 if pts is None else len(pts))
@@ -429,8 +430,8 @@ class Executor:
             if S in targets and S not in self.mounted:
                 T_seen = self._seen_in_place(self.skill.procedures[targets.index(S)])
                 if T_seen is None:
-                    what = "its reference" if S == R else f"{S}, which {P} rests on,"
-                    raise ProcedureFailed(f"{what} {S} was not assembled" if S == R else f"{what} was not assembled")
+                    raise ProcedureFailed(f"its reference {R} was not assembled" if S == R
+                                          else f"{S}, which {P} rests on, was not assembled")
                 log.info("%s (failed earlier) is seen in place: going on", S)
                 self.mounted.append(S)
                 self.placed[S] = T_seen
@@ -440,8 +441,8 @@ class Executor:
                                                              if self.spec.parts[P].meshes_with else [])]))
         obs = self._observe(labels, n=cfg.observe_n)
         plate = self._upright(obs["baseplate"].T_base_part) if "baseplate" in obs else None
-        seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted, plate) for k, o in obs.items()}
-        if P not in seen:
+        seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted, plate) for k, o in obs.items() if k != P}
+        if P not in obs:
             raise ProcedureFailed(f"{P} not found by the camera")
         # the part to pick stands on the table on its flat bottom: upright within table_upright_deg (a gear half
         # hidden by the person's hand was estimated 10° tilted, bench seed 7205: grasped along that axis, a fingertip

@@ -137,9 +137,9 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
     best_h, best_t = math.inf, 0.0
     search: list[tuple[str, float]] = []  # remaining search moves
     searched = 0.0
-    spiral_t, spiral_h, spiral_r = None, 0.0, cfg.spiral_radius_m
-    spirals = [cfg.fine_spiral_radius_m]  # the spiral searches left (wide ones are started on the face only)
-    wide_used = False
+    spiral_t, spiral_h, spiral_r = None, 0.0, 0.0
+    fine_left = True  # the fine spiral is still to be tried (again after the wide one found the entry)
+    wide_used = False  # the wide one is started only on the face the part first meets, once
     max_off = cfg.max_offset_m
     peak = 0.0
     n_max = int(cfg.timeout_s / dt)
@@ -182,8 +182,8 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             elif yaw_search_rad and searched == 0.0:
                 search = [("yaw", yaw_search_rad), ("yaw", -yaw_search_rad), ("yaw", 0.0)]
                 searched = yaw_search_rad
-            elif spiral_t is None and spirals:
-                spiral_t, spiral_h, spiral_r = t, h_meas, spirals.pop(0)
+            elif spiral_t is None and fine_left:
+                spiral_t, spiral_h, spiral_r, fine_left = t, h_meas, cfg.fine_spiral_radius_m, False
             elif release_engaged_m is not None and h_meas < contact_height_m - release_engaged_m:
                 status = "released_engaged"
                 break
@@ -235,8 +235,8 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
             ang = 2 * math.pi * (cfg.spiral_turns if on_face else cfg.fine_spiral_turns) * s
             spiral = spiral_r * min(s, 1.0) * (math.cos(ang) * e1 + math.sin(ang) * e2)
             if s >= 1.0 or h_meas < spiral_h - cfg.spiral_found_m:
-                if s < 1.0 and spiral_r > cfg.fine_spiral_radius_m:
-                    spirals = [cfg.fine_spiral_radius_m]  # on the entry's chamfer, maybe caught on its edge
+                if s < 1.0 and spiral_r == cfg.spiral_radius_m:
+                    fine_left = True  # on the entry's chamfer, maybe caught on its edge
                 # done, or the entry is found (the part dropped onto the chamfer): stay where it is, the lateral
                 # admittance takes over (going on around would drag the engaged part across the bore)
                 offset = offset + (spiral if s < 1.0 else 0.0)
