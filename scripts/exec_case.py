@@ -40,6 +40,8 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma-separated targets to trace in detail (default: all)")
     ap.add_argument("--trace", type=Path, help="write the per-tick ground-truth trace of each procedure here")
     ap.add_argument("--debug", action="store_true", help="executor debug logging")
+    ap.add_argument("--watch", default="", help="comma-separated mounted parts: print at every phase how far each "
+                    "is (ground truth) from its CAD mounted place on the baseplate")
     a = ap.parse_args()
     logging.basicConfig(level=logging.DEBUG if a.debug else logging.INFO, format="%(name)s: %(message)s")
     for noisy in ("matplotlib", "PIL"):
@@ -82,6 +84,13 @@ def main() -> None:
         def at(self, phase, executor):
             if case.events is not None:
                 case.events.at(phase, executor)
+            for name in filter(None, a.watch.split(",")):
+                if name in executor.mounted:
+                    T_mount = cell.T_world("baseplate") @ executor.spec.T_base_part_mounted(name)
+                    T = G.invert(T_mount) @ cell.T_world(name)
+                    tilt = np.degrees(G.axis_tilt(T[:3, :3], np.eye(3)))
+                    print(f"    {phase:9s} {name} off its CAD place: {np.round(T[:3, 3] * 1e3, 1)} mm, "
+                          f"tilt {tilt:.1f}°", flush=True)
             if phase != "insert":
                 return
             proc = skill.procedures[executor.current]
@@ -96,6 +105,14 @@ def main() -> None:
             tilt = np.degrees(G.axis_tilt(b["T_base_ref"][:3, :3], T_b_ref[:3, :3]))
             print(f"    at insert: reference error (base) {np.round(e_ref, 1)} mm, at its top {np.round(e_top, 1)} mm, "
                   f"tilt {tilt:.1f}°; part in hand error (tcp) {np.round(e_hand, 1)} mm", flush=True)
+            if b.get("T_base_plate") is not None and proc.reference != "baseplate":
+                T_b_plate = G.invert(T_wb) @ cell.T_world("baseplate")
+                M = executor.spec.T_base_part_mounted(proc.reference)
+                e_place = 1e3 * (b["T_base_plate"] @ M - T_b_plate @ M)[:3, 3]
+                R = b["T_base_plate"][:3, :3].T @ T_b_plate[:3, :3]
+                print(f"    baseplate belief: error at {proc.reference}'s CAD place {np.round(e_place, 1)} mm, "
+                      f"yaw {np.degrees(np.arctan2(R[1, 0], R[0, 0])):+.2f}°, "
+                      f"tilt {np.degrees(G.axis_tilt(b['T_base_plate'][:3, :3], T_b_plate[:3, :3])):.2f}°", flush=True)
 
     ex.events = Diag()
     for i, proc in enumerate(skill.procedures):

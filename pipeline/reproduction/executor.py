@@ -102,7 +102,12 @@ class Executor:
         # where it let go of each of them: TCP (forward kinematics) ∘ the part in the hand, T_base_part
         self.placed: dict[str, np.ndarray] = {}
         self.current = -1  # index of the procedure being run
-        self.belief: dict | None = None  # what the insertion acts on (T_base_ref, T_part_tcp, goal), for diagnostics
+        # The clamped baseplate does not move: all its estimates of the whole case are fused (outliers left out).
+        # Per procedure, covered by the parts mounted on it, clutter and the held part, its estimate slid 1.8 mm
+        # (bench seed 7102: the CAD place of shaft2 on it taken 2.1 mm off, gear2 stuck on the shaft's top).
+        self._plate = PoseAverager(fixed=True)
+        self.belief: dict | None = None  # what the insertion acts on (T_base_ref, T_part_tcp, goal,
+        # T_base_plate), for diagnostics
         self.q_home = np.asarray(self.robot.cfg.q_home, float)
 
     # ------------------------------------------------------------------ helpers
@@ -169,6 +174,15 @@ class Executor:
             T = T.copy()
             T[:3, 3] = (T_b_plate @ part.T_ref_part)[:3, 3]
         return T
+
+    def _seen_ref(self, name: str, T: np.ndarray, seen: dict, fuse: bool = True) -> np.ndarray:
+        """A reference's estimate ``T`` as believed: the baseplate fused over the case (``seen['baseplate']`` is
+        updated), another part via :meth:`_ref_pose` on the believed plate, fused over the procedure if ``fuse``."""
+        if name == "baseplate":
+            seen["baseplate"] = self._plate.add(self._upright(T))
+            return seen["baseplate"]
+        T = self._ref_pose(name, T, name in self.mounted, seen.get("baseplate"))
+        return self._fuse(name, T) if fuse else T
 
     def _on_plate(self, name: str) -> bool:
         """False if the skill mounts ``name`` somewhere other than the baseplate (its CAD reference): then the CAD
@@ -440,8 +454,12 @@ class Executor:
         labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
                                                              if self.spec.parts[P].meshes_with else [])]))
         obs = self._observe(labels, n=cfg.observe_n)
-        plate = self._upright(obs["baseplate"].T_base_part) if "baseplate" in obs else None
-        seen = {k: self._ref_pose(k, o.T_base_part, k in self.mounted, plate) for k, o in obs.items() if k != P}
+        seen: dict[str, np.ndarray] = {}
+        if "baseplate" in obs:
+            self._seen_ref("baseplate", obs["baseplate"].T_base_part, seen)
+        for k, o in obs.items():
+            if k not in (P, "baseplate"):
+                seen[k] = self._seen_ref(k, o.T_base_part, seen, fuse=False)
         if P not in obs:
             raise ProcedureFailed(f"{P} not found by the camera")
         # the part to pick stands on the table on its flat bottom: upright within table_upright_deg (a gear half
@@ -452,7 +470,7 @@ class Executor:
             # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
             # again from where it was let go; failing that, that pose is the best knowledge there is
             again = self._observe([R], hints={R: self.placed[R]}, n=cfg.observe_n)
-            seen[R] = self._ref_pose(R, again[R].T_base_part if R in again else self.placed[R], True, plate)
+            seen[R] = self._seen_ref(R, again[R].T_base_part if R in again else self.placed[R], seen, fuse=False)
             if R not in again:
                 log.info("%s not seen: using where it was let go", R)
         if R not in seen:
@@ -475,11 +493,9 @@ class Executor:
                 T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, inhand[P].T_base_part))
                 out.slip_mm = 1e3 * float(np.linalg.norm(T_P_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
             if "baseplate" in inhand:
-                seen["baseplate"] = self._upright(inhand["baseplate"].T_base_part)
+                self._seen_ref("baseplate", inhand["baseplate"].T_base_part, seen)
             if R in inhand:
-                T_b_ref = self._fuse(R, self._ref_pose(R, inhand[R].T_base_part, R in self.mounted,
-                                                       seen.get("baseplate")))
-                seen[R] = T_b_ref
+                T_b_ref = seen[R] = self._seen_ref(R, inhand[R].T_base_part, seen)
             g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)
         # ---- DA-DMP plan from the observed relative pose to the goal, followed online
         self._event("transport")
@@ -502,7 +518,8 @@ class Executor:
             self._check(servo.line(T_pre, speed), "alignment above the seat")
         # ---- insertion
         mark("insert")
-        self.belief = {"T_base_ref": T_b_ref, "T_part_tcp": T_P_tcp, "goal": g}  # what it acts on (diagnostics)
+        self.belief = {"T_base_ref": T_b_ref, "T_part_tcp": T_P_tcp, "goal": g,  # what it acts on (diagnostics)
+                       "T_base_plate": seen.get("baseplate")}
         self._event("insert")
         self.monitor.set_phase("insert")
         T_seat = T_b_ref @ g @ T_P_tcp
@@ -571,15 +588,13 @@ class Executor:
         labels = list(dict.fromkeys([P, R, "baseplate"] + ([self.spec.parts[P].meshes_with]
                                                             if self.spec.parts[P].meshes_with else [])))
         obs = self._observe(labels, hints={P: T_tcp @ G.invert(T_P_tcp)}, n=n or self.cfg.observe_n)
-        if "baseplate" in obs and R != "baseplate":
-            seen["baseplate"] = self._fuse("baseplate", self._upright(obs["baseplate"].T_base_part))
-        plate = seen.get("baseplate")
+        if "baseplate" in obs:
+            self._seen_ref("baseplate", obs["baseplate"].T_base_part, seen)
         if R in obs:
-            T_b_ref = self._fuse(R, self._ref_pose(R, obs[R].T_base_part, R in self.mounted, plate))
-            seen[R] = T_b_ref
+            T_b_ref = seen[R] = self._seen_ref(R, obs[R].T_base_part, seen)
         for k in labels[2:]:
             if k in obs and k != "baseplate":
-                seen[k] = self._fuse(k, self._ref_pose(k, obs[k].T_base_part, k in self.mounted, plate))
+                seen[k] = self._seen_ref(k, obs[k].T_base_part, seen)
         if P in obs:
             T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, obs[P].T_base_part))
         g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)

@@ -127,10 +127,11 @@ def observe_averaged(observer: Observer, labels: Sequence[str], n: int = 1, step
 class PoseAverager:
     """Running mean of repeated estimates of one rigid pose (a part at rest, a part held in the hand): each
     new estimate is fused with all since the last reset; one further than ``reset_m`` / ``reset_rad`` from
-    the mean starts a new average (the part has moved: a slip, a person's hand)."""
+    the mean starts a new average (the part has moved: a slip, a person's hand). ``fixed``: the pose cannot
+    change (a part clamped to the bench): such an estimate is an outlier and is left out instead."""
 
-    def __init__(self, reset_m: float = 0.004, reset_rad: float = math.radians(4.0)):
-        self.reset_m, self.reset_rad = reset_m, reset_rad
+    def __init__(self, reset_m: float = 0.004, reset_rad: float = math.radians(4.0), fixed: bool = False):
+        self.reset_m, self.reset_rad, self.fixed = reset_m, reset_rad, fixed
         self.poses: list[np.ndarray] = []
 
     def add(self, T: np.ndarray) -> np.ndarray:
@@ -139,6 +140,8 @@ class PoseAverager:
             M = mean_pose(self.poses)
             if np.linalg.norm(T[:3, 3] - M[:3, 3]) > self.reset_m or \
                     G.rotation_distance(T[:3, :3], M[:3, :3]) > self.reset_rad:
+                if self.fixed:
+                    return M
                 self.poses = []
         self.poses.append(T)
         return mean_pose(self.poses)

@@ -257,3 +257,27 @@ def test_the_part_to_pick_is_taken_upright_within_the_table_prior(cell):
     T = G.make_T(G.axis_angle_to_R(np.array([1.0, 0.0, 0.0]), math.radians(10.0)), [0.4, 0.25, 0.0])
     assert G.axis_tilt(ex._upright(T, ex.cfg.table_upright_deg)[:3, :3], np.eye(3)) < 1e-9
     assert G.axis_tilt(ex._upright(T)[:3, :3], np.eye(3)) == pytest.approx(math.radians(10.0))
+
+
+def test_the_clamped_plate_is_believed_from_all_its_views_of_the_case(cell):
+    """Covered by the parts mounted on it, clutter and the held part, the baseplate's estimate slid 1.8 mm within one
+    procedure (bench seed 7102: shaft2's CAD place on it taken 2.1 mm off, gear2 stuck on the shaft's top). The plate
+    is clamped: its estimates of the whole case are fused, one off by more than 4 mm is left out, and a mounted shaft
+    stands at its CAD place on that belief."""
+    ex = _executor(cell)
+    ex.mounted = ["shaft1"]
+    rng = np.random.default_rng(0)
+    T_b_plate = G.invert(ex.robot.T_world_base) @ T_PLATE
+    seen: dict = {}
+    for i in range(40):  # earlier procedures: good views (0.2 mm noise)
+        ex._seen_ref("baseplate", G.make_T(T_b_plate[:3, :3], T_b_plate[:3, 3] + rng.normal(0, 2e-4, 3)), seen)
+        if i % 10 == 0:
+            ex._avg = {}  # a new procedure
+    for _ in range(10):  # now covered: 1.8 mm off
+        ex._seen_ref("baseplate", G.make_T(T_b_plate[:3, :3], T_b_plate[:3, 3] + [0.0018, 0, 0]), seen)
+    ex._seen_ref("baseplate", G.make_T(T_b_plate[:3, :3], T_b_plate[:3, 3] + [0.006, 0, 0]), seen)  # an outlier
+    assert np.linalg.norm(seen["baseplate"][:3, 3] - T_b_plate[:3, 3]) < 5e-4
+    T_shaft_seen = T_b_plate @ ex.spec.T_base_part_mounted("shaft1")
+    T_shaft_seen[:3, 3] += [0.002, 0.0, 0.010]  # read beside and high
+    T = ex._seen_ref("shaft1", T_shaft_seen, seen)
+    np.testing.assert_allclose(T[:3, 3], (seen["baseplate"] @ ex.spec.T_base_part_mounted("shaft1"))[:3, 3])
