@@ -103,8 +103,10 @@ def main() -> None:
             top = np.array([0.0, 0.0, part_shape(proc.reference).height_m, 1.0])  # the reference's top on its axis
             e_top = 1e3 * (b["T_base_ref"] @ top - T_b_ref @ top)[:3]
             tilt = np.degrees(G.axis_tilt(b["T_base_ref"][:3, :3], T_b_ref[:3, :3]))
+            lean = np.degrees(G.axis_tilt(T_b_ref[:3, :3], (G.invert(T_wb) @ cell.T_world("baseplate"))[:3, :3]))
             print(f"    at insert: reference error (base) {np.round(e_ref, 1)} mm, at its top {np.round(e_top, 1)} mm, "
-                  f"tilt {tilt:.1f}°; part in hand error (tcp) {np.round(e_hand, 1)} mm", flush=True)
+                  f"tilt {tilt:.1f}° (true lean {lean:.1f}°); part in hand error (tcp) {np.round(e_hand, 1)} mm",
+                  flush=True)
             if b.get("T_base_plate") is not None and proc.reference != "baseplate":
                 T_b_plate = G.invert(T_wb) @ cell.T_world("baseplate")
                 M = executor.spec.T_base_part_mounted(proc.reference)

@@ -58,6 +58,8 @@ class ExecConfig:
     reobserve_move_m: float = 0.003  # O+ moved more than this at the pre-grasp hover: plan again
     snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
     upright_prior_deg: float = 3.0
+    # A shaft this robot mounted stands upright in its hole: a tilt estimated below this is the camera's (_ref_pose)
+    mounted_upright_deg: float = 8.0
     table_upright_deg: float = 15.0  # the part to pick, standing on the table, is snapped upright within this
     jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
@@ -160,18 +162,21 @@ class Executor:
         return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg if prior_deg is None else prior_deg))
 
     def _ref_pose(self, name: str, T: np.ndarray, mounted: bool, T_b_plate: np.ndarray | None = None) -> np.ndarray:
-        """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior);
-        a shaft standing in its 0.2 mm hole may lean by up to ~2.3° (1.8 mm at its top, measured), which
-        matters for what goes on it: its observed axis is kept. Where it stands is the hole's, not the camera's:
-        a part this robot mounted on the baseplate (pushed home by force, see insertion.py) has its frame origin
-        at its CAD mounted place on the observed plate (``T_b_plate``). Seen from above, a standing shaft's
-        position along its axis read 9.8-12.5 mm high (bench seeds 7000/7001), so gears meant for it were let go
-        that far above their seat and wedged; the plate's estimate is within 0.4 mm (measured, same cases)."""
+        """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior).
+        Where a part this robot mounted on the baseplate (pushed home by force, see insertion.py) stands is its
+        hole's, not the camera's: its frame origin is at its CAD mounted place on the believed plate
+        (``T_b_plate``), and it stands upright in the hole (within ``mounted_upright_deg``). Seen from above, a
+        standing shaft's position along its axis read 9.8-12.5 mm high (bench seeds 7000/7001: gears meant for it
+        let go that far above their seat wedged); its axis read 0.6-5.0° tilted, mostly towards -x, -y of the
+        base, 1-4 mm at its top (bench seeds 7000-7202: gears landed on the shaft's top beside its end), while
+        every such shaft stood upright within 0.05° (ground truth at 12 gear insertions, seeds 7000, 7006, 7100,
+        7103; with this prior the shaft's top was believed within 0.6 mm, and all 24 procedures succeeded).
+        The plate's estimate is within 0.4 mm (measured, same cases)."""
         if not mounted or name == "baseplate":
             return self._upright(T)
         part = self.spec.parts.get(name)
         if T_b_plate is not None and part is not None and part.reference == "baseplate" and self._on_plate(name):
-            T = T.copy()
+            T = self._upright(T, self.cfg.mounted_upright_deg)
             T[:3, 3] = (T_b_plate @ part.T_ref_part)[:3, 3]
         return T
 

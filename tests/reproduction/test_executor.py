@@ -281,3 +281,20 @@ def test_the_clamped_plate_is_believed_from_all_its_views_of_the_case(cell):
     T_shaft_seen[:3, 3] += [0.002, 0.0, 0.010]  # read beside and high
     T = ex._seen_ref("shaft1", T_shaft_seen, seen)
     np.testing.assert_allclose(T[:3, 3], (seen["baseplate"] @ ex.spec.T_base_part_mounted("shaft1"))[:3, 3])
+
+
+def test_a_mounted_shaft_stands_upright_at_its_place_on_the_plate(cell):
+    """A shaft the robot mounted, seen from above, reads tilted by 0.6-5° (1-4 mm at its top) while it stands
+    upright in its hole (ground truth, bench seeds 7000-7202): it is believed upright at its CAD place; a part lying
+    on the table, not mounted, keeps its estimate beyond the 3° prior."""
+    ex = _executor(cell)
+    ex.mounted = ["shaft1"]
+    T_b_plate = G.invert(ex.robot.T_world_base) @ T_PLATE
+    M = T_b_plate @ ex.spec.T_base_part_mounted("shaft1")
+    tilted = M @ G.make_T(G.axis_angle_to_R(np.array([1.0, 1.0, 0.0]) / math.sqrt(2), math.radians(5.0)),
+                          [0.001, -0.001, 0.009])
+    T = ex._ref_pose("shaft1", tilted, True, T_b_plate)
+    np.testing.assert_allclose(T[:3, 3], M[:3, 3], atol=1e-9)
+    assert G.axis_tilt(T[:3, :3], M[:3, :3]) < 1e-9
+    loose = ex._ref_pose("shaft1", tilted, False, T_b_plate)
+    assert G.axis_tilt(loose[:3, :3], M[:3, :3]) == pytest.approx(math.radians(5.0))
