@@ -130,6 +130,19 @@ class Executor:
     def _observe(self, labels, hints=None, n: int = 1) -> dict:
         return observe_averaged(self.observer, labels, n, step=lambda: self.servo.hold(0.02, watch=False), hints=hints)
 
+    def _clear_view(self) -> bool:
+        """Move the arm to its home pose, which the camera sees above the work area (none of the work area's
+        pixels), unless it is there. False if it already was (or cannot get there)."""
+        T_home = self.robot.fk(self.q_home)
+        if np.linalg.norm(self.servo.T_cmd[:3, 3] - T_home[:3, 3]) < 0.01:
+            return False
+        log.info("looking again from the home pose")
+        T_up = self.servo.T_cmd.copy()  # straight up first, clear of what is below
+        T_up[:3, 3] += max(0.0, T_home[2, 3] - T_up[2, 3]) * UP
+        self._check(self.servo.line(T_up, 2 * self.cfg.descend_speed_m_s), "the move to look again")
+        self._check(self.servo.joint_move(T_home, self.cfg.transfer_s), "the move to look again")
+        return True
+
     def _scene_points(self) -> np.ndarray | None:
         """The camera's points (base frame) from the observer's last frame, if it gives them."""
         points = getattr(self.observer, "points", None)
@@ -386,7 +399,8 @@ class Executor:
         ``seen``: observed T_base_part (updated in place if O+ moved); ``g``: the goal T_ref_target."""
         cfg, robot, servo = self.cfg, self.robot, self.servo
         P, R = proc.target, proc.reference
-        for _attempt in range(3):
+        hidden_ok = False  # seen from home where it was: the gripper at the pre-grasp pose hides it
+        for _attempt in range(4):
             T_b_part = seen[P]
             T_b_goal = seen[R] @ g
             pts = self._scene_points()
@@ -410,15 +424,25 @@ class Executor:
             again = self._observe([P], hints={P: T_b_part}, n=cfg.observe_n)
             if P not in again:
                 again = self._observe([P], n=cfg.observe_n)
+            looked_home = False
             if P not in again:
-                # hidden under the gripper: nothing says it moved; grasp at the earlier estimate (the finger
-                # gap check below tells a miss)
-                log.info("%s hidden at the pre-grasp pose: grasping at the estimate from before the approach", P)
-                break
+                if hidden_ok:  # seen from home where it was: the gripper at the pre-grasp pose hides it
+                    log.info("%s hidden at the pre-grasp pose: grasping at the estimate from home", P)
+                    break
+                # hidden under the gripper, or moved (a person's hand took it away while the arm came: bench seed
+                # 7202, grasped where it had been): look from home, where the arm hides none of the work area
+                self._clear_view()
+                again = self._observe([P], n=cfg.observe_n)
+                if P not in again:
+                    raise ProcedureFailed(f"{P} not found by the camera after the approach (moved?)")
+                looked_home = True
             T_new = self._on_table(P, self._upright(again[P].T_base_part, cfg.table_upright_deg))
-            if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) < cfg.reobserve_move_m:
+            if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) >= cfg.reobserve_move_m:
+                seen[P] = T_new  # it moved (someone took it): plan the grasp again
+            elif looked_home:
+                hidden_ok = True  # where it was: back to the pre-grasp pose
+            else:
                 break
-            seen[P] = T_new  # it moved (someone took it): plan the grasp again
         else:
             raise ProcedureFailed(f"{P} kept moving before the grasp")
         self._event("descend")
@@ -459,6 +483,10 @@ class Executor:
         labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
                                                              if self.spec.parts[P].meshes_with else [])]))
         obs = self._observe(labels, n=cfg.observe_n)
+        if (P not in obs or R not in obs) and self._clear_view():
+            # the arm, hovering where it let the last part go, hid it (bench seed 7104: gear2 behind the open
+            # fingers, "not found"): look again with the arm at home, above the camera's view of the work area
+            obs.update(self._observe([k for k in labels if k not in obs], n=cfg.observe_n))
         seen: dict[str, np.ndarray] = {}
         if "baseplate" in obs:
             self._seen_ref("baseplate", obs["baseplate"].T_base_part, seen)

@@ -199,19 +199,26 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     if scene_points is not None and len(scene_points):
         P = G.transform_points(G.invert(T_base_part), np.asarray(scene_points, float))
         pts = P[np.linalg.norm(P[:, :2], axis=1) < max(shape.radius_m + FINGER_OUT_M + 0.03, 0.11)]  # near the pick
+    blocked = {"by the parts mounted at the goal": 0, "by what the camera sees around the part": 0,
+               "out of reach at the part or the goal": 0}
     for z_k, k in ((z, k) for z in heights for k in steps):
         yaw = yaw0 + k * YAW_STEP_RAD
         T_pt = _down_grasp(z_k, yaw)
         # clear both closed on the part and opened to release it at the goal
         if not (_fingers_clear(T_pt, width, spec, mounted)
-                and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)
-                and _free_of_points(T_pt, width + 2 * OPEN_MARGIN_M, spec, pts)):
+                and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):
+            blocked["by the parts mounted at the goal"] += 1
+            continue
+        if not _free_of_points(T_pt, width + 2 * OPEN_MARGIN_M, spec, pts):
+            blocked["by what the camera sees around the part"] += 1
             continue
         if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
             # the gripper is symmetric: the same grasp turned by π about the approach axis
             T_pt = T_pt @ G.make_T(G.rot_z(math.pi), np.zeros(3))
             if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
+                blocked["out of reach at the part or the goal"] += 1
                 continue
         return GraspPlan(T_pt, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, k * YAW_STEP_RAD)
+    why = ", ".join(f"{n} {w}" for w, n in blocked.items() if n)
     return GraspPlan(T, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, 0.0,
-                     reason="no collision-free reachable grasp")
+                     reason=f"no collision-free reachable grasp ({len(heights) * len(steps)} tried: {why})")

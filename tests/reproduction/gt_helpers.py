@@ -135,3 +135,23 @@ def tracker_observer_factory(cell):
 
     cell.render = render_and_keep_mask
     return obs
+
+
+class ArmShadowObserver(GroundTruthObserver):
+    """A GroundTruthObserver that does not see a part while the gripper is low above it (within ``radius_m``
+    across and below ``below_m``): the arm between the camera and the part, as at a pre-grasp pose or after a
+    retreat. Counts the views it hid in ``hidden``."""
+
+    def __init__(self, cell, radius_m: float = 0.06, below_m: float = 0.20, **kw):
+        super().__init__(cell, **kw)
+        self.radius_m, self.below_m, self.hidden = radius_m, below_m, 0
+
+    def observe(self, labels, hints=None):
+        out = super().observe(labels, hints)
+        tcp = (G.invert(self.cell.robot.T_world_base) @ self.cell.robot.T_world_tcp())[:3, 3]
+        for k in list(out):
+            d = tcp - out[k].T_base_part[:3, 3]
+            if np.linalg.norm(d[:2]) < self.radius_m and d[2] < self.below_m:
+                del out[k]
+                self.hidden += 1
+        return out

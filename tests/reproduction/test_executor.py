@@ -298,3 +298,21 @@ def test_a_mounted_shaft_stands_upright_at_its_place_on_the_plate(cell):
     assert G.axis_tilt(T[:3, :3], M[:3, :3]) < 1e-9
     loose = ex._ref_pose("shaft1", tilted, False, T_b_plate)
     assert G.axis_tilt(loose[:3, :3], M[:3, :3]) == pytest.approx(math.radians(5.0))
+
+
+def test_a_part_hidden_by_the_arm_is_looked_for_from_home(cell):
+    """The arm, hovering low after letting the last part go, hid the part to pick (bench seed 7104: "gear2 not
+    found by the camera"), and the open fingers at the pre-grasp pose hide it too (7202: grasped where it had been,
+    after a person had moved it). The executor looks again from its home pose, above the camera's view of the work
+    area, and goes on: here the part is where it was, and it is picked and inserted."""
+    from gt_helpers import ArmShadowObserver
+
+    obs = ArmShadowObserver(cell)
+    ex = Executor(cell, obs, synthetic_skill(["shaft1"]), ExecConfig())
+    T_above = G.invert(ex.robot.T_world_base) @ cell.T_world("shaft1")
+    T_above = G.make_T(np.diag([1.0, -1.0, -1.0]), T_above[:3, 3] + [0.0, 0.0, 0.12])
+    assert ex.servo.joint_move(T_above, 1.0) == "ok"
+    out = ex.run_procedure(0)
+    assert obs.hidden >= 2  # at the start and at the pre-grasp pose
+    assert out.status == "released", out
+    assert score_procedure(cell, "shaft1", "baseplate").success
