@@ -29,8 +29,8 @@ import numpy as np
 
 from pipeline import geometry as G
 from pipeline.product import load_assembly, meshing_yaw, nearest_congruent
-from pipeline.reproduction.grasp import part_shape, part_vertices, plan_grasp, surface_beside
-from pipeline.reproduction.insertion import InsertConfig, insert
+from pipeline.reproduction.grasp import part_shape, part_vertices, plan_grasp, plan_press, surface_beside
+from pipeline.reproduction.insertion import InsertConfig, insert, press_down
 from pipeline.reproduction.motion import COLLISION, OK, Servo
 from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_axis, snap_upright
 from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
@@ -60,7 +60,15 @@ class ExecConfig:
     upright_prior_deg: float = 3.0
     # A shaft this robot mounted stands upright in its hole: a tilt estimated below this is the camera's (_ref_pose)
     mounted_upright_deg: float = 8.0
-    table_upright_deg: float = 15.0  # the part to pick, standing on the table, is snapped upright within this
+    table_upright_deg: float = 15.0
+    # Closed loop: a gear let go to slide home is looked at once the arm is up; found more than press_above_m high
+    # or press_tilt_deg tilted on its seat (wedged on its shaft: bench seed 7000, gear2 +4.9 mm, 6.5°), the open
+    # fingers, straddling the shaft, push it down (press_force_n), up to press_tries times
+    press_check: bool = True
+    press_above_m: float = 0.0015
+    press_tilt_deg: float = 2.5
+    press_force_n: float = 6.0
+    press_tries: int = 2  # the part to pick, standing on the table, is snapped upright within this
     jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
@@ -108,6 +116,7 @@ class Executor:
         # Per procedure, covered by the parts mounted on it, clutter and the held part, its estimate slid 1.8 mm
         # (bench seed 7102: the CAD place of shaft2 on it taken 2.1 mm off, gear2 stuck on the shaft's top).
         self._plate = PoseAverager(fixed=True)
+        self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
         self.belief: dict | None = None  # what the insertion acts on (T_base_ref, T_part_tcp, goal,
         # T_base_plate), for diagnostics
         self.q_home = np.asarray(self.robot.cfg.q_home, float)
@@ -287,12 +296,12 @@ class Executor:
             yaw_mesh = meshing_yaw(self.spec, proc.target, G.invert(T_b_plate) @ seen[part.meshes_with])
             R_plate_now = T_b_plate[:3, :3].T @ T_b_part[:3, :3]
             yaw_now = math.atan2(R_plate_now[1, 0], R_plate_now[0, 0])
-            yaw = nearest_congruent(yaw_now, yaw_mesh, 2 * math.pi / part.teeth)
+            yaw = nearest_congruent(yaw_now + self._turn, yaw_mesh, 2 * math.pi / part.teeth)
             R_b_goal = T_b_plate[:3, :3] @ G.rot_z(yaw)
             g[:3, :3] = T_b_ref[:3, :3].T @ R_b_goal
         elif part is not None and part.reference is not None:
             # gears turn by whole tooth pitches (their look and collision are periodic), shafts freely
-            turn = math.atan2(R_rel[1, 0], R_rel[0, 0])
+            turn = math.atan2(R_rel[1, 0], R_rel[0, 0]) + self._turn
             pitch = 2 * math.pi / part.teeth if part.teeth else None
             g = g @ G.make_T(G.rot_z(pitch * round(turn / pitch) if pitch else turn), np.zeros(3))
         return g
@@ -369,6 +378,7 @@ class Executor:
         self.monitor.tripped = None
         self._avg: dict[str, PoseAverager] = {}  # per procedure: all estimates of the reference and in-hand pose
         self._grasp: np.ndarray | None = None  # the executed grasp's T_part_tcp
+        self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
         try:
             self._run(proc, out)
             out.status = "released"
@@ -404,13 +414,17 @@ class Executor:
             T_b_part = seen[P]
             T_b_goal = seen[R] @ g
             pts = self._scene_points()
+            part = self.spec.parts.get(P)
             plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
-                              robot, floor_m=surface_beside(R, g, P), scene_points=pts)
+                              robot, floor_m=surface_beside(R, g, P), scene_points=pts,
+                              turn_step_rad=(2 * math.pi / part.teeth if part is not None and part.teeth
+                                             else math.radians(15.0)))
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
             log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "
-                      "%d scene points", P, _attempt + 1, math.degrees(plan.yaw_changed_rad),
-                      1e3 * plan.T_part_tcp[2, 3], 0 if pts is None else len(pts))
+                      "%d scene points, turned at the goal by %.1f°", P, _attempt + 1,
+                      math.degrees(plan.yaw_changed_rad), 1e3 * plan.T_part_tcp[2, 3], 0 if pts is None else len(pts),
+                      math.degrees(plan.goal_turn_rad))
             T_grasp = T_b_part @ plan.T_part_tcp
             T_hover = T_grasp.copy()
             T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]
@@ -512,6 +526,11 @@ class Executor:
         # ---- grasp
         mark("grasp")
         plan = self.pick(proc, seen, g)
+        if plan.goal_turn_rad:
+            # the only finger lines clear at the pick need the part turned at the goal (whole tooth pitches for a
+            # gear): every later goal keeps that turn
+            self._turn = plan.goal_turn_rad
+            g = g @ G.make_T(G.rot_z(plan.goal_turn_rad), np.zeros(3))
         self.monitor.rebase("transport")  # the paper's reference: the force after the grasp
         mark("transport")
         # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
@@ -584,6 +603,51 @@ class Executor:
         self._check(servo.line(T_up, cfg.descend_speed_m_s), "retreat")
         if not res.ok:
             raise ProcedureFailed(f"insertion {res.status}: {res.depth_left_m * 1e3:.1f} mm above the seat")
+        if cfg.closed_loop and cfg.press_check and part is not None and part.teeth:
+            self._press_if_high(proc, T_b_ref @ g, seen, out)
+
+    def _press_if_high(self, proc, T_b_goal: np.ndarray, seen: dict, out: ProcedureOutcome) -> None:
+        """A gear let go on its shaft, seen high or tilted on its seat, is pushed down by the open fingertips on
+        either side of the shaft, along the finger line nearest to its lean that clears the mounted neighbours."""
+        cfg, robot, servo = self.cfg, self.robot, self.servo
+        P, R = proc.target, proc.reference
+        a = T_b_goal[:3, 2]
+        for attempt in range(cfg.press_tries):
+            obs = self._observe([P], hints={P: self.placed[P]}, n=cfg.observe_n)
+            if P not in obs:
+                return
+            rel = G.invert(T_b_goal) @ obs[P].T_base_part
+            high, tilt = float(rel[2, 3]), G.axis_tilt(rel[:3, :3], np.eye(3))
+            if high < cfg.press_above_m and tilt < math.radians(cfg.press_tilt_deg):
+                return
+            lean = rel[:2, 2]  # the second try turned by 90°
+            yaw = (math.atan2(lean[1], lean[0]) if np.linalg.norm(lean) > 1e-3 else 0.0) + 0.5 * math.pi * attempt
+            mounted = {k: v for k, v in self._mounted_near_goal(proc, T_b_goal, seen).items() if k not in (P, R)}
+            T_pt, width = plan_press(P, yaw, T_b_goal, mounted, robot)
+            if T_pt is None:
+                log.info("%s seen %.1f mm high, %.1f° tilted: no finger line to press it clears the neighbours",
+                         P, 1e3 * high, math.degrees(tilt))
+                return
+            log.info("%s seen %.1f mm high, %.1f° tilted on its seat: pressing it down (try %d)", P, 1e3 * high,
+                     math.degrees(tilt), attempt + 1)
+            self._event("press")
+            T_end = T_b_goal @ T_pt
+            start = max(high, 0.0) + part_shape(P).radius_m * math.sin(tilt) + 0.008
+            T_above, T_start = T_end.copy(), T_end.copy()
+            T_above[:3, 3] += (start + 0.03) * a
+            T_start[:3, 3] += start * a
+            robot.open(width)
+            servo.sync()
+            self._check(servo.line(T_above, cfg.descend_speed_m_s), "the move to press")
+            self._check(servo.line(T_start, cfg.descend_speed_m_s), "the move to press")
+            self.monitor.rebase("press")
+            st, h_end = press_down(servo, self.monitor, T_end, a, start, cfg.press_force_n,
+                                   speed_m_s=cfg.insert.slow_speed_m_s)
+            out.insert_status += f", pressed ({st}, {1e3 * h_end:+.1f} mm)"
+            if st == COLLISION:
+                self._check(COLLISION, "pressing the gear home")
+            self.monitor.rebase("retreat")
+            self._check(servo.line(T_above, cfg.descend_speed_m_s), "the retreat after pressing")
 
     def _follow(self, dmp, g, T_b_ref0, T_P_tcp0, h_eng, out, proc, seen) -> None:
         """Step the DMP at the control rate; Eq. (21) maps each pose to the TCP; goal filtering online."""

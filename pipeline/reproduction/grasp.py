@@ -79,6 +79,7 @@ class GraspPlan:
     release_width_m: float  # finger gap to let go at the goal
     yaw_changed_rad: float  # finger line turned from the learned one by this much
     reason: str = ""  # why no plan ("" if fine)
+    goal_turn_rad: float = 0.0  # the part turned about its axis at the goal by this much (see plan_grasp)
 
 
 def _down_grasp(z_tcp: float, yaw: float) -> np.ndarray:
@@ -175,13 +176,19 @@ def _free_of_points(T_part_tcp, width_m, robot_spec, pts_part: np.ndarray | None
 
 def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndarray, T_base_goal: np.ndarray,
                mounted: dict[str, np.ndarray], robot, floor_m: float = -math.inf,
-               scene_points: np.ndarray | None = None) -> GraspPlan:
+               scene_points: np.ndarray | None = None, turn_step_rad: float | None = None) -> GraspPlan:
     """Executable grasp for ``target`` now at ``T_base_part``, to be put at ``T_base_goal``.
 
     ``mounted``: parts already assembled near the goal, as T_goal_part (their pose in the target's
     goal frame, from CAD and observation); ``floor_m``: height above the target's bottom at the goal of the
     surface the fingertips must stay above there (``surface_beside``); ``scene_points`` (n, 3, base frame): the
-    camera's points around the pick — the open fingers must come down where nothing stands (clutter)."""
+    camera's points around the pick — the open fingers must come down where nothing stands (clutter).
+
+    ``turn_step_rad``: the part may be put at the goal turned about its axis by whole multiples of this (a gear's
+    tooth pitch; a shaft's any): where no finger line is clear both at the pick (the camera's points) and at the
+    goal (the mounted parts), a line clear at the pick is tried with the goal turned by ±1, ±2, … steps (bench
+    seed 7202: gear1 beside shaft2 and gear3 on the table, the six lines gear0 and shaft1 left free at the goal all
+    ran into them). The plan's ``goal_turn_rad`` says by how much; T_goal_tcp is then T_goal @ Rz(turn) @ T_pt."""
     shape = part_shape(target)
     spec = robot.spec
     width = 2.0 * shape.radius_m
@@ -199,26 +206,55 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     if scene_points is not None and len(scene_points):
         P = G.transform_points(G.invert(T_base_part), np.asarray(scene_points, float))
         pts = P[np.linalg.norm(P[:, :2], axis=1) < max(shape.radius_m + FINGER_OUT_M + 0.03, 0.11)]  # near the pick
-    blocked = {"by the parts mounted at the goal": 0, "by what the camera sees around the part": 0,
+    blocked = {"by what the camera sees around the part": 0, "by the parts mounted at the goal": 0,
                "out of reach at the part or the goal": 0}
-    for z_k, k in ((z, k) for z in heights for k in steps):
-        yaw = yaw0 + k * YAW_STEP_RAD
-        T_pt = _down_grasp(z_k, yaw)
-        # clear both closed on the part and opened to release it at the goal
-        if not (_fingers_clear(T_pt, width, spec, mounted)
-                and _fingers_clear(T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):
-            blocked["by the parts mounted at the goal"] += 1
-            continue
-        if not _free_of_points(T_pt, width + 2 * OPEN_MARGIN_M, spec, pts):
-            blocked["by what the camera sees around the part"] += 1
-            continue
-        if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
-            # the gripper is symmetric: the same grasp turned by π about the approach axis
-            T_pt = T_pt @ G.make_T(G.rot_z(math.pi), np.zeros(3))
-            if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ T_pt) is None:
-                blocked["out of reach at the part or the goal"] += 1
+    turns = [0.0]
+    if turn_step_rad:
+        n = int(math.floor(math.pi / turn_step_rad + 1e-9))
+        turns += [s * i * turn_step_rad for i in range(1, n + 1) for s in (1, -1)]
+    free: dict[tuple[float, int], bool] = {}
+    for turn in turns:  # the goal as planned first, for every finger line; then turned
+        Rt = G.make_T(G.rot_z(turn), np.zeros(3))
+        for z_k, k in ((z, k) for z in heights for k in steps):
+            yaw = yaw0 + k * YAW_STEP_RAD
+            T_pt = _down_grasp(z_k, yaw)
+            if (z_k, k) not in free:  # the pick does not depend on the turn at the goal
+                free[(z_k, k)] = _free_of_points(T_pt, width + 2 * OPEN_MARGIN_M, spec, pts)
+            if not free[(z_k, k)]:
+                blocked["by what the camera sees around the part"] += turn == 0.0
                 continue
-        return GraspPlan(T_pt, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, k * YAW_STEP_RAD)
+            # clear both closed on the part and opened to release it at the goal
+            if not (_fingers_clear(Rt @ T_pt, width, spec, mounted)
+                    and _fingers_clear(Rt @ T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):
+                blocked["by the parts mounted at the goal"] += turn == 0.0
+                continue
+            if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ Rt @ T_pt) is None:
+                # the gripper is symmetric: the same grasp turned by π about the approach axis
+                T_pt = T_pt @ G.make_T(G.rot_z(math.pi), np.zeros(3))
+                if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ Rt @ T_pt) is None:
+                    blocked["out of reach at the part or the goal"] += turn == 0.0
+                    continue
+            return GraspPlan(T_pt, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, k * YAW_STEP_RAD,
+                             goal_turn_rad=turn)
     why = ", ".join(f"{n} {w}" for w, n in blocked.items() if n)
     return GraspPlan(T, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, 0.0,
-                     reason=f"no collision-free reachable grasp ({len(heights) * len(steps)} tried: {why})")
+                     reason=f"no collision-free reachable grasp ({len(heights) * len(steps)} tried: {why}"
+                            + (f"; turned at the goal by up to ±{len(turns) // 2} steps: none" if len(turns) > 1
+                               else "") + ")")
+
+
+def plan_press(target: str, yaw: float, T_base_goal: np.ndarray, mounted: dict[str, np.ndarray],
+               robot) -> tuple[np.ndarray | None, float]:
+    """Where the open fingertips push a gear down its shaft: (T_part_tcp at the seated goal, the finger gap), or
+    (None, gap) if no line clears. The fingers straddle the shaft (their inner faces 3.5 mm outside the gear's
+    bore), the fingertips on the gear's top face; the finger line along ``yaw`` (in the goal's XY: towards the gear's
+    lean, so that its high side is under a finger) or the nearest one, in 5° steps, that clears the ``mounted``
+    neighbours (T_goal_part, as for plan_grasp) and is reachable."""
+    width = 2.0 * (float(np.min(np.linalg.norm(part_vertices(target)[:, :2], axis=1))) + 0.0035)
+    z_tcp = part_shape(target).height_m + robot.spec.fingertip_below_tcp_m
+    n = int(round(0.5 * math.pi / YAW_STEP_RAD))
+    for k in [0] + [s * i for i in range(1, n + 1) for s in (1, -1)]:
+        T_pt = _down_grasp(z_tcp, yaw + k * YAW_STEP_RAD)
+        if _fingers_clear(T_pt, width, robot.spec, mounted) and robot.ik(np.asarray(T_base_goal) @ T_pt) is not None:
+            return T_pt, width
+    return None, width

@@ -269,3 +269,35 @@ def insert(servo: Servo, monitor: ForceMonitor, T_base_seat_tcp: np.ndarray, axi
     h_meas = float((servo.T_measured()[:3, 3] - T_seat[:3, 3]) @ a)
     return InsertResult(status, h_meas, peak, servo.robot.dt * (k + 1), searched,
                         float(np.linalg.norm(offset)))
+
+
+def press_down(servo: Servo, monitor: ForceMonitor, T_base_tcp_end: np.ndarray, axis_base: np.ndarray,
+               start_above_m: float, force_n: float = 6.0, speed_m_s: float = 0.002, hold_s: float = 0.3,
+               timeout_s: float = 15.0) -> tuple[str, float]:
+    """Push down along ``axis_base`` with the open fingertips, from ``start_above_m`` above ``T_base_tcp_end``
+    (fingertips on the face of a seated part) until the axial contact force reaches ``force_n`` or the end
+    pose is reached; hold there ``hold_s``. Returns (status, height of the TCP above the end pose): status
+    "pressed" (force reached), "down" (end reached), "collision" or "timeout"."""
+    a = np.asarray(axis_base, float) / np.linalg.norm(axis_base)
+    T_end = np.asarray(T_base_tcp_end, float)
+    dt = servo.robot.dt
+    h, status = float(start_above_m), "timeout"
+    for _ in range(int(timeout_s / dt)):
+        f_ax = float(monitor.force_base() @ a)
+        if f_ax >= force_n:
+            status = "pressed"
+            break
+        h = max(h - speed_m_s * dt, 0.0)
+        T = T_end.copy()
+        T[:3, 3] += h * a
+        if servo.tick(T) == COLLISION:
+            return COLLISION, h
+        if h == 0.0:
+            status = "down"
+            break
+    for _ in range(int(hold_s / dt)):
+        T = T_end.copy()
+        T[:3, 3] += h * a
+        if servo.tick(T) == COLLISION:
+            return COLLISION, h
+    return status, float((servo.T_measured()[:3, 3] - T_end[:3, 3]) @ a)

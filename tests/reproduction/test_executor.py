@@ -10,7 +10,7 @@ import pytest
 from gt_helpers import GroundTruthObserver, synthetic_skill
 
 from pipeline import geometry as G
-from pipeline.reproduction.executor import ExecConfig, Executor
+from pipeline.reproduction.executor import ExecConfig, Executor, ProcedureOutcome
 from pipeline.reproduction.safety import external_force
 from pipeline.reproduction.scenarios import allow_sleep
 from pipeline.scoring import score_procedure
@@ -316,3 +316,63 @@ def test_a_part_hidden_by_the_arm_is_looked_for_from_home(cell):
     assert obs.hidden >= 2  # at the start and at the pre-grasp pose
     assert out.status == "released", out
     assert score_procedure(cell, "shaft1", "baseplate").success
+
+
+def test_the_goal_keeps_the_turn_the_grasp_needs(cell):
+    """When the grasp needs the part turned at the goal (plan_grasp's goal_turn_rad: whole tooth pitches for a
+    gear), every goal of the procedure keeps that turn: the tooth phase with the mate is unchanged, the yaw is
+    the turn's."""
+    ex = Executor(cell, GroundTruthObserver(cell), synthetic_skill(["gear0", "gear1"]), ExecConfig())
+    proc = ex.skill.procedures[1]
+    T_b_plate = G.invert(ex.robot.T_world_base) @ T_PLATE
+    seen = {k: T_b_plate @ ex.spec.T_base_part_mounted(k) for k in ("gear0", "shaft1")}
+    seen["baseplate"] = T_b_plate
+    T_b_ref = seen[proc.reference]  # gear1's reference: shaft1
+    T_b_part = G.make_T(G.rot_z(0.7), [0.4, 0.25, 0.0])
+    g0 = ex._goal(proc, T_b_ref, T_b_part, seen)
+    pitch = 2 * math.pi / ex.spec.parts["gear1"].teeth
+    ex._turn = 3 * pitch
+    g3 = ex._goal(proc, T_b_ref, T_b_part, seen)
+    np.testing.assert_allclose(g3[:3, 3], g0[:3, 3])
+    turn = math.atan2(*(g0[:3, :3].T @ g3[:3, :3])[[1, 0], 0])
+    assert turn == pytest.approx(3 * pitch, abs=1e-9)
+
+
+def test_a_gear_left_high_on_its_shaft_is_pressed_home():
+    """A gear let go to slide home stuck on its shaft, tilted, one side on its mate's teeth (bench seed 7000: gear2
+    +4.9 mm, 6.5°). Seen high after the retreat, it is pushed down by the open fingertips on either side of the
+    shaft, and seats."""
+    from gt_helpers import mounted_layout
+
+    c = Cell(CellConfig(robot=RobotConfig(control_hz=120.0),
+                        camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)))
+    try:
+        c.add_part("baseplate", T_PLATE, fixed=True)
+        for k, T in mounted_layout(["gear0", "shaft1"], T_PLATE).items():
+            allow_sleep(c, c.add_part(k, T))
+        ex = Executor(c, GroundTruthObserver(c, 0.0003, math.radians(0.3), seed=3), synthetic_skill(["gear1"]),
+                      ExecConfig())
+        D = G.invert(ex.spec.T_base_part_mounted("gear1")) @ ex.spec.T_base_part_mounted("gear0")
+        u = D[:3, 3] / np.linalg.norm(D[:3, 3])
+        lean_axis = np.cross([0.0, 0.0, 1.0], u) / np.linalg.norm(np.cross([0.0, 0.0, 1.0], u))
+        M = T_PLATE @ ex.spec.T_base_part_mounted("gear1")  # tilted 5° onto gear0, half a tooth off, 4 mm up
+        T = M @ G.make_T(G.axis_angle_to_R(lean_axis, math.radians(-5.0)) @ G.rot_z(math.pi / 20), [0, 0, 0.004])
+        c.add_part("gear1", T)
+        c.step_seconds(1.5)
+        before = score_procedure(c, "gear1", "shaft1")
+        assert not before.success and before.height_mm > 1.5, before  # it does not slide home by itself
+        proc = ex.skill.procedures[0]
+        ex.current, ex.mounted = 0, ["gear0", "shaft1"]
+        T_wb = ex.robot.T_world_base
+        ex.placed["gear1"] = G.invert(T_wb) @ c.T_world("gear1")
+        seen = {k: G.invert(T_wb) @ c.T_world(k) for k in ("baseplate", "gear0", "shaft1")}
+        ex.monitor.rebase("retreat")
+        outcome = ProcedureOutcome("gear1", "shaft1")
+        ex._press_if_high(proc, G.invert(T_wb) @ M, seen, outcome)
+        c.step_seconds(1.0)
+        after = score_procedure(c, "gear1", "shaft1")
+        assert "pressed" in outcome.insert_status, outcome
+        assert after.success, after
+        assert ex.monitor.tripped is None
+    finally:
+        c.close()

@@ -126,3 +126,36 @@ def test_a_neighbours_sparse_edge_beside_the_finger_turns_the_finger_line(robot)
     rim = np.column_stack([0.45 + xy[:, 0], 0.2 + xy[:, 1], np.full(len(xy), 0.010)])  # on its top, 10 mm up
     plan = plan_grasp("gear1", learned, T_b_part, T_b_goal, {}, robot, scene_points=np.vstack([table, rim]))
     assert not plan.reason and abs(plan.yaw_changed_rad) >= math.radians(5)
+
+
+def test_a_part_turned_at_the_goal_when_no_finger_line_is_clear_at_both_ends(robot):
+    """gear1 on the table between two neighbours leaves a single free corridor for the fingers, and at its goal that
+    line runs into gear0 (bench seed 7202: 'no collision-free reachable grasp'). Turned at the goal by whole tooth
+    pitches, a line clear at the pick is also clear at the goal."""
+    T_goal_gear0 = G.invert(SPEC.T_base_part_mounted("gear1")) @ SPEC.T_base_part_mounted("gear0")
+    towards = math.atan2(T_goal_gear0[1, 3], T_goal_gear0[0, 3])
+    T_b_part = G.make_T(np.eye(3), [0.45, 0.2, 0.0])
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.012])
+    mounted = {"gear0": T_goal_gear0}
+    r = part_shape("gear1").radius_m
+    # things 4 cm tall all around the gear but in a 60 mm wide corridor along `towards`
+    gx, gy = np.meshgrid(np.linspace(-0.09, 0.09, 91), np.linspace(-0.09, 0.09, 91))
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    d = np.linalg.norm(xy, axis=1)
+    u = np.array([math.cos(towards), math.sin(towards)])
+    perp = np.abs(xy @ np.array([-u[1], u[0]]))
+    keep = (d > r + 0.004) & (perp > 0.030)
+    pts = np.column_stack([0.45 + xy[keep, 0], 0.2 + xy[keep, 1], np.full(keep.sum(), 0.04)])
+    plan0 = plan_grasp("gear1", _learned(towards, 0.005), T_b_part, T_b_goal, mounted, robot, scene_points=pts)
+    assert plan0.reason.startswith("no collision-free reachable grasp")
+    pitch = 2 * math.pi / SPEC.parts["gear1"].teeth
+    plan = plan_grasp("gear1", _learned(towards, 0.005), T_b_part, T_b_goal, mounted, robot, scene_points=pts,
+                      turn_step_rad=pitch)
+    assert not plan.reason, plan.reason
+    n = plan.goal_turn_rad / pitch
+    assert plan.goal_turn_rad != 0.0 and abs(n - round(n)) < 1e-9  # whole pitches
+    y = plan.T_part_tcp[:2, 1]
+    assert abs(y @ u) > math.cos(math.radians(10))  # at the pick: along the corridor
+    y_goal = G.rot_z(plan.goal_turn_rad)[:2, :2] @ y  # at the goal: past gear0 with room for the fingers
+    dist = abs(y_goal[0] * T_goal_gear0[1, 3] - y_goal[1] * T_goal_gear0[0, 3])
+    assert dist > part_shape("gear0").radius_m - 0.5 * plan.width_m + FINGER_OUT_M
