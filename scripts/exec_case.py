@@ -63,7 +63,7 @@ def main() -> None:
     def tick(T_cmd=None, watch=True):  # ground truth of the target (in its reference's frame) each tick, for diagnosis
         st = tick0(T_cmd, watch)
         proc = skill.procedures[ex.current]
-        if (not only or proc.target in only) and ex.monitor.phase in ("align", "insert", "release"):
+        if (not only or proc.target in only) and ex.monitor.phase in ("align", "insert", "release", "retreat"):
             T = G.invert(cell.T_world(proc.reference)) @ cell.T_world(proc.target)
             f = ex.monitor.force_base()
             rows.append([cell.t_s, *T[:3, 3], G.axis_tilt(T[:3, :3], np.eye(3)), *f])
