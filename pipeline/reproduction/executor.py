@@ -60,7 +60,7 @@ class ExecConfig:
     upright_prior_deg: float = 3.0
     # A shaft this robot mounted stands upright in its hole: a tilt estimated below this is the camera's (_ref_pose)
     mounted_upright_deg: float = 8.0
-    table_upright_deg: float = 15.0
+    table_upright_deg: float = 15.0  # the part to pick, standing on the table, is snapped upright within this
     # Closed loop: a gear let go to slide home is looked at once the arm is up; found more than press_above_m high
     # or press_tilt_deg tilted on its seat (wedged on its shaft: bench seed 7000, gear2 +4.9 mm, 6.5°), the open
     # fingers, straddling the shaft, push it down (press_force_n), up to press_tries times
@@ -68,7 +68,7 @@ class ExecConfig:
     press_above_m: float = 0.0015
     press_tilt_deg: float = 2.5
     press_force_n: float = 6.0
-    press_tries: int = 2  # the part to pick, standing on the table, is snapped upright within this
+    press_tries: int = 2
     jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
@@ -141,7 +141,7 @@ class Executor:
 
     def _clear_view(self) -> bool:
         """Move the arm to its home pose, which the camera sees above the work area (none of the work area's
-        pixels), unless it is there. False if it already was (or cannot get there)."""
+        pixels), unless it is there: False if it already was (a collision on the way fails the procedure)."""
         T_home = self.robot.fk(self.q_home)
         if np.linalg.norm(self.servo.T_cmd[:3, 3] - T_home[:3, 3]) < 0.01:
             return False
@@ -409,16 +409,15 @@ class Executor:
         ``seen``: observed T_base_part (updated in place if O+ moved); ``g``: the goal T_ref_target."""
         cfg, robot, servo = self.cfg, self.robot, self.servo
         P, R = proc.target, proc.reference
+        part = self.spec.parts.get(P)
+        turn_step = 2 * math.pi / part.teeth if part is not None and part.teeth else math.radians(15.0)
         hidden_ok = False  # seen from home where it was: the gripper at the pre-grasp pose hides it
         for _attempt in range(4):
             T_b_part = seen[P]
             T_b_goal = seen[R] @ g
             pts = self._scene_points()
-            part = self.spec.parts.get(P)
             plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
-                              robot, floor_m=surface_beside(R, g, P), scene_points=pts,
-                              turn_step_rad=(2 * math.pi / part.teeth if part is not None and part.teeth
-                                             else math.radians(15.0)))
+                              robot, floor_m=surface_beside(R, g, P), scene_points=pts, turn_step_rad=turn_step)
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
             log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "

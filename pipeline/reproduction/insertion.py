@@ -281,23 +281,24 @@ def press_down(servo: Servo, monitor: ForceMonitor, T_base_tcp_end: np.ndarray, 
     a = np.asarray(axis_base, float) / np.linalg.norm(axis_base)
     T_end = np.asarray(T_base_tcp_end, float)
     dt = servo.robot.dt
+
+    def at(height: float) -> np.ndarray:
+        T = T_end.copy()
+        T[:3, 3] += height * a
+        return T
+
     h, status = float(start_above_m), "timeout"
     for _ in range(int(timeout_s / dt)):
-        f_ax = float(monitor.force_base() @ a)
-        if f_ax >= force_n:
+        if float(monitor.force_base() @ a) >= force_n:
             status = "pressed"
             break
         h = max(h - speed_m_s * dt, 0.0)
-        T = T_end.copy()
-        T[:3, 3] += h * a
-        if servo.tick(T) == COLLISION:
+        if servo.tick(at(h)) == COLLISION:
             return COLLISION, h
         if h == 0.0:
             status = "down"
             break
     for _ in range(int(hold_s / dt)):
-        T = T_end.copy()
-        T[:3, 3] += h * a
-        if servo.tick(T) == COLLISION:
+        if servo.tick(at(h)) == COLLISION:
             return COLLISION, h
     return status, float((servo.T_measured()[:3, 3] - T_end[:3, 3]) @ a)
