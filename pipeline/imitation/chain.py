@@ -127,17 +127,18 @@ def snap_coaxial(T: np.ndarray, on_axle: bool = False) -> tuple[np.ndarray, floa
 def one_move_per_part(procs: list, merge_gap_s: float = 2.0) -> list:
     """Each part is moved once in an assembly. A later interval whose O+ was already placed is a disturbance of
     a mounted part, not a procedure: the part being inserted onto it jostles or hides it (its track relocks),
-    or the hand brushes it. When that part is the O⊥ of the procedure just before and the interval starts
-    within ``merge_gap_s`` of its end, the insertion went on: the interval is merged into that procedure;
-    otherwise it is dropped (measured on the seed-0 demo with the real tracker: gear1's insertion onto shaft1
-    showed as "shaft1 moves" 0.9 s after gear1's interval ended). An interval of the same O+ as the procedure
-    just before, within ``merge_gap_s`` once the disturbance between them is dropped, is that procedure going
-    on (seed 301: gear1, "shaft1 jostled", gear1 again)."""
+    or the hand brushes it; it is dropped. An interval of the same O+ as the procedure just before, within
+    ``merge_gap_s`` once the disturbances between them are dropped, is that procedure going on (seed 301: gear1,
+    "shaft1 jostled", gear1 again): merged. Until session 7 a disturbance of the O⊥ just before was merged too
+    ("the insertion went on"); but a procedure is O+'s own motion (segmentation._trim), and the O⊥'s jostle
+    after O+ has stopped is the tracker re-locking on it (seed 501: shaft2 re-found under gear2 kept gear2's
+    interval open 24 frames past its release); an O+ hidden while it is still moving is covered by the
+    segmentation's motion inferred inside losses."""
     out: list = []
     for proc in procs:
         if any(p.target == proc.target for p in out):
             prev = out[-1]
-            if proc.target in (prev.reference, prev.target) and proc.t_start - prev.t_end <= merge_gap_s:
+            if proc.target == prev.target and proc.t_start - prev.t_end <= merge_gap_s:
                 out[-1] = dataclasses.replace(prev, i_end=proc.i_end, t_end=proc.t_end)
             continue
         out.append(proc)

@@ -74,6 +74,9 @@ class KineticEnergyConfig:
     proximity_tie_px: float = 12.0  # candidates this close to the nearest one count as co-located
     coaxial_px: float = 8.0  # an earlier O+ this close to its O⊥ sits on its axis (gear on shaft ≈ 5 px per cm)
     merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
+    trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
+    settle_radius_px: float = 2.5  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
+    infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
 
     def __post_init__(self) -> None:
         positive = ("t_hat_s", "median_window_s", "sg_window_s", "max_gap_s", "noise_factor", "settle_s")
@@ -308,26 +311,111 @@ def _position_near(pos: np.ndarray, i: int, s: int, after: bool) -> np.ndarray:
     return p if np.isfinite(p).all() else _rest_position(pos, *second)
 
 
-def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """Kept motion runs and rejected runs of part j, each shape (T,) bool.
+def _loss_before(known: np.ndarray, i: int) -> int:
+    """First frame of the loss (run of unknown frames) that ends just before frame i; i if frame i-1 is known."""
+    k = i
+    while k > 0 and not known[k - 1]:
+        k -= 1
+    return k
+
+
+def _loss_after(known: np.ndarray, i: int) -> int:
+    """End (exclusive) of the loss that starts at frame i; i if frame i is known."""
+    k = i
+    while k < len(known) and not known[k]:
+        k += 1
+    return k
+
+
+def _onset_frames(d_px: float, v_px_s: float, fps: float, room: int) -> int:
+    """Frames a motion seen only from its first known frame (``v_px_s`` fast, ``d_px`` from where the part rested
+    before it was lost) has been going on: from rest at constant acceleration, d = ½ a τ² and v = a τ give
+    τ = 2 d / v. At most ``room`` (the loss: the part rested where it was last seen); 0 without evidence."""
+    if not (np.isfinite(d_px) and d_px > 0 and v_px_s > 0):
+        return 0
+    return int(min(room, np.ceil(2.0 * d_px / v_px_s * fps)))
+
+
+def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
+                 fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kept motion runs, rejected runs and energy inferred inside losses of part j, each shape (T,).
 
     A run of energy above the part's noise floor is a motion only if it is seen for >= t̂ (the paper's assumption 2:
     no procedure is shorter) and displaces the part by >= min_displacement_px. A hand bumping a resting part
     (short) and apparent motion of a part occluded by the hand (long but the part ends where it was) fail the
     test, so they never become a procedure nor add to an O+ / O⊥ energy.
+    A kept run that begins as the part re-appears from a loss (the hand closing on it hides it at the lift: seed
+    501, gear1 re-found 0.33 s after its lift, already at 90 px/s) started inside the loss: the run is extended
+    back by τ = 2 d / v (:func:`_onset_frames`) with the energy ramping up as (k/τ)², and symmetrically a run that
+    ends as the part is lost while still moving and re-appears at rest elsewhere (``infer_in_losses``).
     """
     above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
     above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
     keep, reject = np.zeros_like(above), np.zeros_like(above)
     s = int(round(cfg.settle_s * fps))
+    fill = np.zeros(len(above))
+    known, pos, speed = f.known[:, j], f.position[:, j], np.linalg.norm(f.velocity[:, j], axis=1)
     for a, b in _runs(above):
         disp = np.linalg.norm(
             _position_near(f.position[:, j], b, s, True) - _position_near(f.position[:, j], a, s, False)
         )
         moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
         seen_s = f.known[a:b, j].sum() / fps  # a loss inside the run is no evidence of motion
-        (keep if seen_s >= cfg.t_hat_s and moved else reject)[a:b] = True
-    return keep, reject
+        ok = seen_s >= cfg.t_hat_s and moved
+        (keep if ok else reject)[a:b] = True
+        if not (ok and cfg.infer_in_losses):
+            continue
+        if (l0 := _loss_before(known, a)) < a:  # seen first already moving: the motion began in the loss
+            k = _onset_frames(float(np.linalg.norm(pos[a] - _rest_position(pos, l0 - s, l0))), speed[a], fps, a - l0)
+            fill[a - k : a] = f.energy[a, j] * (np.arange(1, k + 1) / (k + 1)) ** 2
+            keep[a - k : a] = True
+        if (l1 := _loss_after(known, b)) > b and l1 < len(known):  # lost while moving: it came to rest in the loss
+            k = _onset_frames(float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - pos[b - 1])), speed[b - 1],
+                              fps, l1 - b)
+            fill[b : b + k] = f.energy[b - 1, j] * (np.arange(k, 0, -1) / (k + 1)) ** 2
+            keep[b : b + k] = True
+    return keep, reject, fill
+
+
+def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: KineticEnergyConfig,
+          fps: float) -> tuple[int, int, int]:
+    """[a, b) cut to O+'s own motion (``trim_to_target``). A procedure is O+'s motion (the ground truth's lift to
+    release); what other parts show at its edges is the tracker, not the assembly. Seed 501: shaft2, hidden
+    under gear2 as it came down, was re-found 6 px off and slid back for 0.7 s after gear2 had stopped; Algorithm
+    1's sum kept the interval open 24 frames past the release.
+    Then O+'s own edges: O+ came to rest (energy at its noise floor) within ``settle_radius_px`` of where it rests
+    after the procedure, and what its track does after that goes nowhere — the in-hand prediction following the
+    opening hand for 0.4 s after the release (seed 300, shaft1), a tracker re-locking on it — so the procedure
+    ends at that rest; symmetrically at the start (the hand nudging the part before the lift)."""
+    own = np.flatnonzero(moving[a:b, tgt])
+    if not len(own):
+        return a, b, tgt
+    a, b = a + int(own[0]), a + int(own[-1]) + 1
+    if cfg.settle_radius_px <= 0:
+        return a, b, tgt
+    s, r = int(round(cfg.settle_s * fps)), cfg.settle_radius_px
+    known, pos, e, mid = f.known[:, tgt], f.position[:, tgt], f.energy[:, tgt], (a + b) // 2
+    speed = np.linalg.norm(f.velocity[:, tgt], axis=1)
+    end, start = _position_near(pos, b, s, True), _position_near(pos, a, s, False)
+    off_end, off_start = np.linalg.norm(pos - end, axis=1), np.linalg.norm(pos - start, axis=1)  # NaN: unknown
+    losses = [(p, q) for p, q in _runs(~known[a:b])]
+    if losses and (l0 := a + losses[-1][0]) > a and np.all(off_end[a + losses[-1][1] : b] <= r):
+        # lost while still moving, re-found where it then rests (seed 300: shaft2 going into its hole, lost for
+        # 0.7 s, re-found 1 px off): it came to rest inside the loss, τ = 2 d / v after it was last seen moving
+        l1 = a + losses[-1][1]
+        b = l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0)
+    else:
+        rest = known & (e <= f.noise_floor[tgt]) & (off_end <= r)
+        if len(near := np.flatnonzero(rest[mid:b])):
+            b = mid + int(near[0])
+    if losses and (l1 := a + losses[0][1]) < b and losses[0][0] > 0 and np.all(off_start[a : a + losses[0][0]] <= r):
+        l0 = a + losses[0][0]
+        a = l1 - _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps, l1 - l0)
+    else:
+        rest = known & (e <= f.noise_floor[tgt]) & (off_start <= r)
+        if len(near := np.flatnonzero(rest[a:mid])):
+            a = a + int(near[-1]) + 1
+    return a, b, tgt
 
 
 def _find_changepoints(w_total: np.ndarray, threshold: float, pause: int) -> list[tuple[int, int]]:
@@ -427,8 +515,8 @@ def detect_procedures(
     f = energy_features(pixels, valid, fps, cfg, cfg.mass_vector(labels))
     T, n = f.energy.shape
     masks = [_motion_mask(f, j, cfg, fps) for j in range(n)]
-    moving = np.stack([k for k, _ in masks], axis=1)
-    cleaned = np.where(np.stack([r for _, r in masks], axis=1), 0.0, f.energy)
+    moving = np.stack([k for k, _, _ in masks], axis=1)
+    cleaned = np.where(np.stack([r for _, r, _ in masks], axis=1), 0.0, f.energy) + np.stack([e for *_, e in masks], 1)
     e_moving = cleaned * moving
     w_total = e_moving.sum(axis=1)  # Algorithm 1, step 2, over moving parts only
     if not w_total.max(initial=0.0) > 0:
@@ -460,6 +548,8 @@ def detect_procedures(
             raise SegmentationError(f"no energy threshold gives procedures that last >= t̂ = {cfg.t_hat_s} s")
         log.warning("no energy threshold gives only intervals >= t̂ = %.2f s; kept the %d longer ones at Ŵ = %.3g "
                     "and dropped shorter bursts (tracking artefacts)", cfg.t_hat_s, len(accepted), threshold)
+    if cfg.trim_to_target:
+        accepted = [_trim(a, b, tgt, moving, f, cfg, fps) for a, b, tgt in accepted]
     s = int(round(cfg.settle_s * fps))
     procedures: list[Procedure] = []
     for a, b, tgt in accepted:

@@ -227,11 +227,11 @@ def mk(target: str, reference: str, a: int, b: int) -> Interval:
     return Interval(target, reference, a, b, a / FPS, b / FPS)
 
 
-def test_each_part_moves_once_disturbances_merged_or_dropped():
+def test_each_part_moves_once_disturbances_dropped():
     out = one_move_per_part([mk("shaft1", "baseplate", 0, 90), mk("gear1", "shaft1", 200, 300),
-                             mk("shaft1", "gear1", 320, 350),  # the insertion jostles the shaft: merged
-                             mk("gear3", "baseplate", 400, 500), mk("shaft1", "gear3", 540, 560)])  # dropped
-    assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 200, 350),
+                             mk("shaft1", "gear1", 320, 350),  # the insertion jostles the shaft: not gear1's motion
+                             mk("gear3", "baseplate", 400, 500), mk("shaft1", "gear3", 540, 560)])
+    assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 200, 300),
                                                             ("gear3", 400, 500)]
 
 

@@ -243,3 +243,35 @@ def test_burst_that_survives_every_threshold_is_dropped():
     found, thr = _fallback_threshold(w, e, cfg, FPS, pause=3, step=cfg.threshold_step_fraction * w.max())
     assert [(t, a // 10, b // 10) for a, b, t in found] == [(0, 2, 8), (1, 12, 17), (2, 22, 29)]
     assert thr == 0.0
+
+
+def test_motion_that_begins_while_the_part_is_hidden_starts_in_the_loss():
+    """The hand closing on a part hides it at the lift (seed 501, gear1: re-found 0.33 s later already at
+    90 px/s): the motion began inside the loss, so the interval starts there, not where the part is seen again."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[2]
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    valid[a - 3 : a + 12, j] = False  # lost from 3 frames before its lift to 12 frames into it
+    pixels = demo.pixels.copy()
+    pixels[~valid] = np.nan
+    p = detect_procedures(pixels, valid, LABELS, FPS).procedures[2]
+    assert p.target == tgt and abs(p.i_start - a) <= 3 and abs(p.i_end - b) <= 3
+    late = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(infer_in_losses=False)).procedures[2]
+    assert late.i_start >= a + 12  # seen only from the loss's end
+
+
+def test_a_neighbour_sliding_after_o_plus_stopped_does_not_extend_the_procedure():
+    """A mounted part re-found a few px off as O+ lands on it slides back to where it was (seed 501: shaft2 under
+    gear2, 0.7 s after gear2 stopped): the procedure ends where O+ stops moving."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, ref = demo.gt[4]
+    k = LABELS.index(ref)
+    pixels = demo.pixels.copy()
+    slide = min_jerk(36)[:, None] * np.array([0.0, 20.0])  # 20 px in 1.2 s, as O+ settles
+    pixels[b - 8 : b + 28, k] += slide
+    pixels[b + 28 :, k] += slide[-1]
+    p = detect_procedures(pixels, demo.valid, LABELS, FPS).procedures[4]
+    assert p.target == tgt and abs(p.i_end - b) <= 3 and abs(p.i_start - a) <= 3
+    untrimmed = detect_procedures(pixels, demo.valid, LABELS, FPS, KineticEnergyConfig(trim_to_target=False))
+    assert untrimmed.procedures[4].i_end >= b + 15
