@@ -275,3 +275,41 @@ def test_a_neighbour_sliding_after_o_plus_stopped_does_not_extend_the_procedure(
     assert p.target == tgt and abs(p.i_end - b) <= 3 and abs(p.i_start - a) <= 3
     untrimmed = detect_procedures(pixels, demo.valid, LABELS, FPS, KineticEnergyConfig(trim_to_target=False))
     assert untrimmed.procedures[4].i_end >= b + 15
+
+
+def test_o_plus_track_wandering_after_it_came_to_rest_is_not_motion():
+    """The in-hand prediction follows the opening hand for a moment after the release and comes back as the part
+    is re-found where it was let go (seed 300, shaft1: at rest 2 frames, then 0.4 s and 4 px away and back,
+    bridged into its motion run): the procedure ends at the rest."""
+    from pipeline.imitation.segmentation import EnergyFeatures, _trim
+
+    T = 100
+    pos = np.zeros((T, 1, 2))
+    pos[10:40, 0, 0] = 50.0 * min_jerk(30)
+    pos[40:, 0, 0] = 50.0
+    pos[42:60, 0, 1] = 4.0 * np.sin(np.linspace(0, np.pi, 18))  # the wander
+    vel = np.gradient(pos, axis=0) * FPS
+    energy = 0.5 * (vel**2).sum(axis=2)
+    energy[40:42] = 0.0  # the rest between the arrival and the wander (a dip below the floor)
+    f = EnergyFeatures(velocity=vel, position=pos, known=np.ones((T, 1), bool), energy=energy,
+                       noise_floor=np.array([5.0]))
+    moving = np.zeros((T, 1), bool)
+    moving[10:60] = True  # the wander's run bridged into the motion run
+    a, b, _ = _trim(0, T, 0, moving, f, KineticEnergyConfig(), FPS)
+    assert 10 <= a <= 13 and 37 <= b <= 41  # (the slowest min-jerk frames at its ends are below the floor too)
+    assert _trim(0, T, 0, moving, f, KineticEnergyConfig(settle_radius_px=0), FPS)[:2] == (10, 60)
+
+
+def test_o_plus_lost_while_arriving_ends_inside_the_loss():
+    """A shaft going into its hole is lost before it stops and re-found where it rests (seed 300, shaft2): the
+    procedure ends inside the loss, not when the tracker sees the part again."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[3]
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    valid[b - 4 : b + 16, j] = False  # lost 4 frames before it stops, re-found 0.5 s later
+    pixels = demo.pixels.copy()
+    pixels[~valid] = np.nan
+    pixels[b + 16 : b + 20, j] += np.array([0.0, 1.5])  # re-found a little off, settling back
+    p = detect_procedures(pixels, valid, LABELS, FPS).procedures[3]
+    assert p.target == tgt and b - 4 <= p.i_end <= b + 3
