@@ -109,6 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "0.4 robot); a higher value gives more parts in hand")
     _force(p)
 
+    p = sub.add_parser("synth-from-recordings", help="detector dataset (COCO) from frames of recorded demos")
+    p.add_argument("recordings", type=Path, nargs="+", help="recording folders written by `record` (with gt/)")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder")
+    p.add_argument("--stride", type=int, default=5, help="every N-th frame (default: 5)")
+    _force(p)
+
     p = sub.add_parser("train-detector", help="train YOLOX on a synthetic dataset")
     p.add_argument("dataset", type=Path, nargs="+", help="dataset folder(s) written by `synth` (several are "
                                                           "concatenated)")
@@ -200,6 +206,13 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_synth_from_recordings(args: argparse.Namespace) -> int:
+    from synth.from_recordings import export, print_summary
+
+    print_summary(export(args.recordings, args.out, stride=args.stride, force=args.force))
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from pipeline.bench import run_bench
 
@@ -230,6 +243,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "learn": cmd_learn,
     "execute": cmd_execute,
     "synth": cmd_synth,
+    "synth-from-recordings": cmd_synth_from_recordings,
     "train-detector": cmd_train_detector,
     "demo": cmd_demo,
     "bench": cmd_bench,

@@ -9,7 +9,7 @@ import pytest
 import cli
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMANDS = ["record", "replay", "learn", "execute", "synth", "train-detector", "demo", "bench"]
+COMMANDS = ["record", "replay", "learn", "execute", "synth", "synth-from-recordings", "train-detector", "demo", "bench"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess:

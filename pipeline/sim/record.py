@@ -93,6 +93,16 @@ def build_world(client: int, layout: Layout, cam: CameraConfig) -> dict[str, int
     return ids
 
 
+def group_box_from_seg(seg: np.ndarray, uids: list[int]) -> tuple[np.ndarray, int]:
+    """The visible box (4,) x0, y0, x1, y1 (NaN if invisible) and pixel count of several bodies together (the
+    hand: palm, fingers, fingertip marks; the forearm's sleeve is not the hand, as in synth)."""
+    m = (seg >= 0) & np.isin(seg & ((1 << 24) - 1), uids)
+    if not m.any():
+        return np.full(4, np.nan), 0
+    rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    return np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], float), int(m.sum())
+
+
 def boxes_from_seg(seg: np.ndarray, uids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Visible-part boxes (n, 4) as x0, y0, x1, y1 (NaN if invisible) and visible pixel counts (n,)."""
     obj = seg & ((1 << 24) - 1)
@@ -154,7 +164,8 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
                                 replace(demo_config or DemonstratorConfig(), dt_s=dt), spec)
             every = int(round(cfg.physics_hz / cfg.fps))
             uids = [ids[n] for n in PART_NAMES]
-            T_world_part, boxes, vis_px, sheet, frame_step = [], [], [], [], []
+            hand_uids = [b for b in demo.hand.bodies() if b != demo.hand.forearm]
+            T_world_part, boxes, vis_px, sheet, frame_step, hand_box, hand_px = [], [], [], [], [], [], []
             noise_rng = np.random.default_rng([cfg.seed, 3])
             pool = ThreadPoolExecutor(max_workers=2)
             pending = []
@@ -171,6 +182,9 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
                     b, px = boxes_from_seg(frame.seg, uids)
                     boxes.append(b)
                     vis_px.append(px)
+                    hb, hpx = group_box_from_seg(frame.seg, hand_uids)
+                    hand_box.append(hb)
+                    hand_px.append(hpx)
                     frame_step.append(step)
                     if i % 150 == 0:
                         sheet.append(frame.rgb)
@@ -194,7 +208,8 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
         np.savez_compressed(tmp / "gt" / "poses.npz", labels=np.array(PART_NAMES), t=t,
                             T_world_part=T_world_part, T_cam_part=T_cam_part)
         np.savez_compressed(tmp / "gt" / "boxes.npz", labels=np.array(PART_NAMES), boxes_xyxy=np.asarray(boxes),
-                            visible_px=np.asarray(vis_px))
+                            visible_px=np.asarray(vis_px), hand_box_xyxy=np.asarray(hand_box).reshape(-1, 4),
+                            hand_visible_px=np.asarray(hand_px, np.int32))
         procs = []
         for r in demo.procedures:  # physics steps → frame indices (first frame at or after the step)
             i0 = int(np.searchsorted(frame_step, r.i_start))

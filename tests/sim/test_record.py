@@ -113,3 +113,42 @@ def test_hand_set_without_place_moves_its_bodies_only_on_place():
         assert all(p.getCollisionShapeData(b, -1, physicsClientId=c) == () for b in hand.bodies())  # visual only
     finally:
         p.disconnect(c)
+
+
+def test_hand_boxes_recorded_and_exported_as_coco(short_demo, tmp_path):
+    """gt/boxes.npz carries the hand's visible box; synth-from-recordings turns every stride-th frame into COCO
+    that pycocotools reads, with parts and the hand, and hard (few-pixel) boxes as don't-care."""
+    from pycocotools.coco import COCO
+
+    from synth.config import CLASS_NAMES
+    from synth.from_recordings import MIN_VISIBLE_PX, export
+
+    out, summary = short_demo
+    gt = np.load(out / "gt" / "boxes.npz")
+    hb, hpx = gt["hand_box_xyxy"], gt["hand_visible_px"]
+    assert hb.shape == (summary["frames"], 4) and hpx.shape == (summary["frames"],)
+    seen = hpx > 0
+    assert seen.mean() > 0.3  # the hand is in view while it works
+    assert np.isfinite(hb[seen]).all() and np.isnan(hb[~seen]).all()
+    assert ((hb[seen, 2:] > hb[seen, :2]) & (hb[seen, 2:] <= [128, 96])).all()
+    res = export([out], tmp_path / "ds", stride=4, progress=False)
+    coco = COCO(str(tmp_path / "ds" / "annotations.json"))
+    assert len(coco.getImgIds()) == res["images"] == len(range(0, summary["frames"], 4))
+    assert (tmp_path / "ds" / coco.loadImgs(1)[0]["file_name"]).is_file()
+    anns = coco.loadAnns(coco.getAnnIds())
+    hand_id = CLASS_NAMES.index("hand") + 1
+    assert any(a["category_id"] == hand_id and not a["iscrowd"] for a in anns)
+    assert all(bool(a["iscrowd"]) == (a["area"] < MIN_VISIBLE_PX or min(a["bbox"][2:]) < 3) for a in anns)
+    # frame 8's boxes are the recording's, in COCO's x, y, w, h
+    frame8 = [a for a in anns if a["image_id"] == 3]
+    j = PART_NAMES.index("baseplate")
+    bp = next(a for a in frame8 if a["category_id"] == CLASS_NAMES.index("baseplate") + 1)
+    x0, y0, x1, y1 = gt["boxes_xyxy"][8, j]
+    assert bp["bbox"] == [x0, y0, x1 - x0, y1 - y0]
+
+
+def test_export_refuses_a_folder_that_is_no_recording(tmp_path):
+    from synth.from_recordings import export
+
+    with pytest.raises(UserError, match="no gt/boxes.npz"):
+        export([tmp_path], tmp_path / "ds", progress=False)
