@@ -75,7 +75,8 @@ class KineticEnergyConfig:
     coaxial_px: float = 8.0  # an earlier O+ this close to its O⊥ sits on its axis (gear on shaft ≈ 5 px per cm)
     merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
     trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
-    settle_radius_px: float = 2.5  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
+    settle_radius_px: float = 4.0  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
+    hand_clearance_s: float = 0.4  # release → the part seen again as the hand withdraws (_trim; dev demos 300, 302)
     infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
 
     def __post_init__(self) -> None:
@@ -365,6 +366,12 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
         (keep if ok else reject)[a:b] = True
         if not (ok and cfg.infer_in_losses):
             continue
+        # a loss inside the run (bridged above): the part went on moving while hidden, at an unknown speed. Its
+        # energy there is unknown, not zero: the floor keeps W̄ > 0, so the run stays one interval. With zeros,
+        # the frame the part is re-found in (seed 302: gear3 hidden by the hand for 3 s onto shaft2) was a 1-frame
+        # interval, and Algorithm 1 raised Ŵ until the slow insertions of every procedure were cut off.
+        gap = ~known[a:b]
+        fill[a:b][gap] = f.noise_floor[j]
         if (l0 := _loss_before(known, a)) < a:  # seen first already moving: the motion began in the loss
             k = _onset_frames(float(np.linalg.norm(pos[a] - _rest_position(pos, l0 - s, l0))), speed[a], fps, a - l0)
             fill[a - k : a] = f.energy[a, j] * (np.arange(1, k + 1) / (k + 1)) ** 2
@@ -400,10 +407,13 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     off_end, off_start = np.linalg.norm(pos - end, axis=1), np.linalg.norm(pos - start, axis=1)  # NaN: unknown
     losses = [(p, q) for p, q in _runs(~known[a:b])]
     if losses and (l0 := a + losses[-1][0]) > a and np.all(off_end[a + losses[-1][1] : b] <= r):
-        # lost while still moving, re-found where it then rests (seed 300: shaft2 going into its hole, lost for
-        # 0.7 s, re-found 1 px off): it came to rest inside the loss, τ = 2 d / v after it was last seen moving
+        # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
+        # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
+        # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
+        # re-found 13 frames after the release; seed 302: gear3 hidden for 3 s, re-found 12 frames after)
         l1 = a + losses[-1][1]
-        b = l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0)
+        b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
+                l1 - int(round(cfg.hand_clearance_s * fps)))
     else:
         rest = known & (e <= f.noise_floor[tgt]) & (off_end <= r)
         if len(near := np.flatnonzero(rest[mid:b])):
@@ -426,13 +436,27 @@ def _find_changepoints(w_total: np.ndarray, threshold: float, pause: int) -> lis
 
 def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: bool) -> list[tuple[int, int, int]]:
     """Algorithm 1, step 10: O+ = argmax of accumulated (moving) energy; optionally merge consecutive intervals
-    with the same O+ (one procedure cut by a pause or a tracking loss: the chain moves each part once)."""
+    with the same O+ (one procedure cut by a pause or a tracking loss: the chain moves each part once).
+
+    With ``merge``, the chain's assumption is used here too: a part whose procedure is over (a later interval had
+    another O+) is placed and does not move again, so it is no O+ candidate; an interval in which only placed
+    parts moved is a disturbance (a mounted shaft jostled or re-locked as a gear lands on it), not a procedure:
+    it is left out, and the interval after it may go on the procedure before it (seed 302: gear3, "shaft2
+    jostled", gear3 re-found after 3 s under the hand)."""
     out: list[tuple[int, int, int]] = []
+    placed: set[int] = set()
     for a, b in ivs:
-        tgt = int(np.argmax(e_moving[a:b].sum(axis=0)))
+        acc = e_moving[a:b].sum(axis=0)
+        if merge:
+            acc[list(placed)] = 0.0
+            if not acc.max(initial=0.0) > 0:
+                continue
+        tgt = int(np.argmax(acc))
         if merge and out and out[-1][2] == tgt:
             out[-1] = (out[-1][0], b, tgt)
         else:
+            if merge and out:
+                placed.add(out[-1][2])
             out.append((a, b, tgt))
     return out
 

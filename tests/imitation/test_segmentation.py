@@ -313,3 +313,18 @@ def test_o_plus_lost_while_arriving_ends_inside_the_loss():
     pixels[b + 16 : b + 20, j] += np.array([0.0, 1.5])  # re-found a little off, settling back
     p = detect_procedures(pixels, valid, LABELS, FPS).procedures[3]
     assert p.target == tgt and b - 4 <= p.i_end <= b + 3
+
+
+def test_a_placed_part_is_no_o_plus_again_and_its_jostle_does_not_split_a_procedure():
+    """seed 302: gear3 [moving], shaft2 (placed earlier) jostled, gear3 re-found after 3 s under the hand: one
+    gear3 procedure, no "shaft2" interval; without the rule the jostle is a procedure of its own."""
+    from pipeline.imitation.segmentation import _assign_targets
+
+    e = np.zeros((100, 2))  # parts 0 (shaft2) and 1 (gear3)
+    e[0:20, 0] = 5.0  # shaft2's own procedure
+    e[40:60, 1] = 9.0  # gear3 ...
+    e[62:70, 0] = 3.0  # shaft2 jostled as gear3 lands on it
+    e[80:81, 1] = 1.0  # gear3 re-found
+    ivs = [(0, 20), (40, 60), (62, 70), (80, 81)]
+    assert _assign_targets(ivs, e, merge=True) == [(0, 20, 0), (40, 81, 1)]
+    assert _assign_targets(ivs, e, merge=False) == [(0, 20, 0), (40, 60, 1), (62, 70, 0), (80, 81, 1)]
