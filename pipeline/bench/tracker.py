@@ -24,6 +24,8 @@ over the demo):
   distance from each model vertex under the estimate to the nearest vertex under gt); a missing
   estimate counts as infinite error;
 * ``tracked_fraction``: visible frames with a valid estimate whose translation error is < 1 cm;
+  ``tracked_fraction_with_in_hand`` the same where a part hidden in the hand counts with its fingertip-following
+  prediction (``Representation.motion``: what ``learn`` reads), held apart from the measurements;
 * ``fps``: frames per second for all seven parts together (reading frames excluded), plus a profile.
 Medians are over visible frames with a valid estimate.
 """
@@ -191,6 +193,11 @@ def bench_demo(folder: Path, boxes: str = "detector", max_frames: int | None = N
     px = np.load(folder / "gt" / "boxes.npz")["visible_px"][: len(rec)]
     visible = px >= 0.25 * np.nanmedian(np.where(px > 0, px, np.nan), axis=0, keepdims=True)
     ours = score(rep.poses, rep.valid, gt, visible)
+    _, motion_poses, known = rep.motion()  # + the fingertip-following prediction of a part hidden in the hand
+    with_hand = score(motion_poses, known, gt, visible)
+    ours["tracked_fraction_with_in_hand"] = with_hand["tracked_fraction"]
+    for name, part in ours["per_part"].items():
+        part["tracked_fraction_with_in_hand"] = with_hand["per_part"][name]["tracked_fraction"]
     ours["fps"] = res["fps"]
     ours["profile_s"] = res["profile_s"]
     T_icp, t_icp = icp_baseline(rec, rep.poses, inits, progress)
@@ -211,6 +218,8 @@ def run(seed: int = 0, boxes: str | None = None, max_frames: int | None = None) 
     for method in ("ours", "icp_baseline"):
         keys = ("median_translation_error_mm", "median_rotation_error_deg", "adds_auc", "tracked_fraction", "fps")
         out[method] = {k: float(np.mean([d[method][k] for d in demos])) for k in keys}
+    out["ours"]["tracked_fraction_with_in_hand"] = float(np.mean([d["ours"]["tracked_fraction_with_in_hand"]
+                                                                 for d in demos]))
     o, b = out["ours"], out["icp_baseline"]
     out["accuracy_ratio_translation"] = b["median_translation_error_mm"] / max(o["median_translation_error_mm"], 1e-9)
     out["accuracy_ratio_rotation"] = b["median_rotation_error_deg"] / max(o["median_rotation_error_deg"], 1e-9)
@@ -221,4 +230,6 @@ def rows(result: dict) -> tuple[list[str], list[list]]:
     headers = ["method", "median t mm", "median rot deg", "ADD-S AUC", "tracked", "fps"]
     body = [[m, result[m]["median_translation_error_mm"], result[m]["median_rotation_error_deg"],
              result[m]["adds_auc"], result[m]["tracked_fraction"], result[m]["fps"]] for m in ("ours", "icp_baseline")]
+    if "tracked_fraction_with_in_hand" in result["ours"]:
+        body.insert(1, ["ours + in-hand prediction", "", "", "", result["ours"]["tracked_fraction_with_in_hand"], ""])
     return headers, body

@@ -400,6 +400,7 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     a, b = a + int(own[0]), a + int(own[-1]) + 1
     if cfg.settle_radius_px <= 0:
         return a, b, tgt
+    a0, b0 = a, b
     s, r = int(round(cfg.settle_s * fps)), cfg.settle_radius_px
     known, pos, e, mid = f.known[:, tgt], f.position[:, tgt], f.energy[:, tgt], (a + b) // 2
     speed = np.linalg.norm(f.velocity[:, tgt], axis=1)
@@ -425,7 +426,7 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
         rest = known & (e <= f.noise_floor[tgt]) & (off_start <= r)
         if len(near := np.flatnonzero(rest[a:mid])):
             a = a + int(near[-1]) + 1
-    return a, b, tgt
+    return (a, b, tgt) if b > a else (a0, b0, tgt)  # (a part seen only inside one loss: no edge evidence)
 
 
 def _find_changepoints(w_total: np.ndarray, threshold: float, pause: int) -> list[tuple[int, int]]:
