@@ -38,6 +38,9 @@ from pipeline.errors import UserError
 log = logging.getLogger(__name__)
 
 REFERENCE_RULES = ("energy", "energy+proximity")
+# A part re-found after a loss this many × min_displacement_px from where it was lost moved while hidden (a
+# transport: seed 311, gear2 re-found 178 px away); closer, it may be the tracker's re-initialisation bias (~6 px)
+HIDDEN_MOVE_FACTOR = 3.0
 ENERGY_FORMS = ("kinetic", "power")
 
 
@@ -357,11 +360,26 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
     fill = np.zeros(len(above))
     known, pos, speed = f.known[:, j], f.position[:, j], np.linalg.norm(f.velocity[:, j], axis=1)
     for a, b in _runs(above):
-        disp = np.linalg.norm(
-            _position_near(f.position[:, j], b, s, True) - _position_near(f.position[:, j], a, s, False)
-        )
+        p_start, p_end = _position_near(pos, a, s, False), _position_near(pos, b, s, True)
+        k_in = k_out = 0  # frames of motion inferred inside the loss before / after the run
+        hidden_s = 0.0  # … where the part moved far while hidden: evidence of motion (HIDDEN_MOVE_FACTOR)
+        if cfg.infer_in_losses and (l0 := _loss_before(known, a)) < a:  # seen first already moving
+            rest = _rest_position(pos, l0 - s, l0)
+            d = float(np.linalg.norm(pos[a] - rest))
+            k_in = _onset_frames(d, speed[a], fps, a - l0)
+            if k_in and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+                p_start, hidden_s = rest, hidden_s + k_in / fps
+        if cfg.infer_in_losses and (l1 := _loss_after(known, b)) > b and l1 < len(known):  # lost while moving
+            rest = _rest_position(pos, l1, l1 + s)
+            d = float(np.linalg.norm(rest - pos[b - 1]))
+            k_out = _onset_frames(d, speed[b - 1], fps, l1 - b)
+            if k_out and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+                p_end, hidden_s = rest, hidden_s + k_out / fps
+        disp = np.linalg.norm(p_end - p_start)
         moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
-        seen_s = f.known[a:b, j].sum() / fps  # a loss inside the run is no evidence of motion
+        # a loss inside the run is no evidence of motion; one the part left displaced is (seed 311: gear2 hidden
+        # by the hand from its lift to above shaft2, seen for 0.2 s before the pause there: a 0.2 s run, kept)
+        seen_s = f.known[a:b, j].sum() / fps + hidden_s
         ok = seen_s >= cfg.t_hat_s and moved
         (keep if ok else reject)[a:b] = True
         if not (ok and cfg.infer_in_losses):
@@ -372,15 +390,10 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
         # interval, and Algorithm 1 raised Ŵ until the slow insertions of every procedure were cut off.
         gap = ~known[a:b]
         fill[a:b][gap] = f.noise_floor[j]
-        if (l0 := _loss_before(known, a)) < a:  # seen first already moving: the motion began in the loss
-            k = _onset_frames(float(np.linalg.norm(pos[a] - _rest_position(pos, l0 - s, l0))), speed[a], fps, a - l0)
-            fill[a - k : a] = f.energy[a, j] * (np.arange(1, k + 1) / (k + 1)) ** 2
-            keep[a - k : a] = True
-        if (l1 := _loss_after(known, b)) > b and l1 < len(known):  # lost while moving: it came to rest in the loss
-            k = _onset_frames(float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - pos[b - 1])), speed[b - 1],
-                              fps, l1 - b)
-            fill[b : b + k] = f.energy[b - 1, j] * (np.arange(k, 0, -1) / (k + 1)) ** 2
-            keep[b : b + k] = True
+        fill[a - k_in : a] = f.energy[a, j] * (np.arange(1, k_in + 1) / (k_in + 1)) ** 2  # the onset ramp
+        keep[a - k_in : a] = True
+        fill[b : b + k_out] = f.energy[b - 1, j] * (np.arange(k_out, 0, -1) / (k_out + 1)) ** 2
+        keep[b : b + k_out] = True
     return keep, reject, fill
 
 

@@ -328,3 +328,19 @@ def test_a_placed_part_is_no_o_plus_again_and_its_jostle_does_not_split_a_proced
     ivs = [(0, 20), (40, 60), (62, 70), (80, 81)]
     assert _assign_targets(ivs, e, merge=True) == [(0, 20, 0), (40, 81, 1)]
     assert _assign_targets(ivs, e, merge=False) == [(0, 20, 0), (40, 60, 1), (62, 70, 0), (80, 81, 1)]
+
+
+def test_part_hidden_for_most_of_its_motion_still_makes_its_procedure():
+    """seed 311: gear2 hidden by the hand from its lift to above shaft2 and seen moving for only 0.2 s there; it was
+    re-found 178 px from where it was lost, so it moved while hidden: a procedure, starting inside the loss."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[4]
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    valid[a - 3 : b - 10, j] = False  # seen again 10 frames before it stops
+    pixels = demo.pixels.copy()
+    pixels[~valid] = np.nan
+    p = [q for q in detect_procedures(pixels, valid, LABELS, FPS).procedures if q.target == tgt]
+    assert len(p) == 1 and a - 3 <= p[0].i_start < b - 10 and abs(p[0].i_end - b) <= 3
+    blind = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(infer_in_losses=False)).procedures
+    assert tgt not in [q.target for q in blind]  # 0.33 s seen < t̂: no motion without the loss's evidence
