@@ -236,7 +236,7 @@ def procedure_chain(rep, fps: float, config=None) -> tuple:
     ``bench segmentation`` scores. Raises SegmentationError."""
     labels = [str(x) for x in rep.labels]
     motion_px, _, known = rep.motion()
-    seg = detect_procedures(motion_px, known, labels, fps, config)
+    seg = detect_procedures(motion_px, known, labels, fps, config, predicted=rep.carried)
     return seg, resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
 
 

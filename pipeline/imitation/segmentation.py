@@ -398,7 +398,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
 
 
 def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: KineticEnergyConfig,
-          fps: float) -> tuple[int, int, int]:
+          fps: float, predicted: np.ndarray | None = None) -> tuple[int, int, int]:
     """[a, b) cut to O+'s own motion (``trim_to_target``). A procedure is O+'s motion (the ground truth's lift to
     release); what other parts show at its edges is the tracker, not the assembly. Seed 501: shaft2, hidden
     under gear2 as it came down, was re-found 6 px off and slid back for 0.7 s after gear2 had stopped; Algorithm
@@ -406,7 +406,10 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     Then O+'s own edges: O+ came to rest (energy at its noise floor) within ``settle_radius_px`` of where it rests
     after the procedure, and what its track does after that goes nowhere — the in-hand prediction following the
     opening hand for 0.4 s after the release (seed 300, shaft1), a tracker re-locking on it — so the procedure
-    ends at that rest; symmetrically at the start (the hand nudging the part before the lift)."""
+    ends at that rest; symmetrically at the start (the hand nudging the part before the lift).
+    At the end a stretch where O+ was ``predicted`` (followed with the fingertips while hidden in the hand) counts
+    as a loss: once the hand has let go, the prediction follows the hand, not the part (seed 306: gear1 predicted
+    17 px off its seat, then dragged along by the withdrawing hand until the part was seen again)."""
     own = np.flatnonzero(moving[a:b, tgt])
     if not len(own):
         return a, b, tgt
@@ -419,15 +422,21 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     speed = np.linalg.norm(f.velocity[:, tgt], axis=1)
     end, start = _position_near(pos, b, s, True), _position_near(pos, a, s, False)
     off_end, off_start = np.linalg.norm(pos - end, axis=1), np.linalg.norm(pos - start, axis=1)  # NaN: unknown
-    losses = [(p, q) for p, q in _runs(~known[a:b])]
-    if losses and (l0 := a + losses[-1][0]) > a and np.all(off_end[a + losses[-1][1] : b] <= r):
+    losses = _runs(~known[a:b])
+    hidden = ~known if predicted is None else ~known | predicted[:, tgt]
+    ends = _runs(hidden[a:b])  # at the end, a predicted stretch is a loss too
+    if ends and (l0 := a + ends[-1][0]) > a and a + ends[-1][1] < b and np.all(off_end[a + ends[-1][1] : b] <= r):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
         # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
         # re-found 13 frames after the release; seed 302: gear3 hidden for 3 s, re-found 12 frames after)
-        l1 = a + losses[-1][1]
-        b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
-                l1 - int(round(cfg.hand_clearance_s * fps)))
+        l1 = a + ends[-1][1]
+        clear = l1 - int(round(cfg.hand_clearance_s * fps))
+        if predicted is not None and predicted[l0:l1, tgt].any():  # followed in the hand: no kinematic estimate
+            b = max(l0, clear)
+        else:
+            b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
+                    clear)
     else:
         rest = known & (e <= f.noise_floor[tgt]) & (off_end <= r)
         if len(near := np.flatnonzero(rest[mid:b])):
@@ -539,8 +548,13 @@ def detect_procedures(
     fps: float,
     config: KineticEnergyConfig | None = None,
     expected_procedures: int | None = None,
+    predicted: np.ndarray | None = None,
 ) -> Segmentation:
     """Algorithm 1: procedure intervals with O+ and O⊥ from pixel trajectories.
+
+    ``predicted`` (T, n) bool, optional: frames where a part's pixels are not measured but predicted (it was hidden
+    in the hand and followed with the fingertips: Representation.carried); they are used as motion, and at a
+    procedure's end like a loss (_trim).
 
     pixels: (T, n, 2) float (u, v) px; valid: (T, n) bool; labels: (n,) part names; fps: frames per second.
     ``expected_procedures`` only turns a different count into a clear SegmentationError (the caller decides).
@@ -587,7 +601,7 @@ def detect_procedures(
         log.warning("no energy threshold gives only intervals >= t̂ = %.2f s; kept the %d longer ones at Ŵ = %.3g "
                     "and dropped shorter bursts (tracking artefacts)", cfg.t_hat_s, len(accepted), threshold)
     if cfg.trim_to_target:
-        accepted = [_trim(a, b, tgt, moving, f, cfg, fps) for a, b, tgt in accepted]
+        accepted = [_trim(a, b, tgt, moving, f, cfg, fps, predicted) for a, b, tgt in accepted]
     s = int(round(cfg.settle_s * fps))
     procedures: list[Procedure] = []
     for a, b, tgt in accepted:

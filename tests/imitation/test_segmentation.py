@@ -344,3 +344,20 @@ def test_part_hidden_for_most_of_its_motion_still_makes_its_procedure():
     assert len(p) == 1 and a - 3 <= p[0].i_start < b - 10 and abs(p[0].i_end - b) <= 3
     blind = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(infer_in_losses=False)).procedures
     assert tgt not in [q.target for q in blind]  # 0.33 s seen < t̂: no motion without the loss's evidence
+
+
+def test_prediction_in_the_hand_after_the_release_is_not_the_part():
+    """seed 306: gear1 followed with the fingertips while hidden in the hand; after the release the prediction
+    follows the withdrawing hand until the part is seen again on its seat. The procedure ends about the hand's
+    clearance time before the part re-appears, not when the prediction stops."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[2]
+    j = LABELS.index(tgt)
+    pixels = demo.pixels.copy()
+    predicted = np.zeros(demo.valid.shape, bool)
+    predicted[a + 10 : b + 15, j] = True
+    pixels[b : b + 15, j] += min_jerk(15)[:, None] * np.array([15.0, -10.0])  # the hand withdrawing
+    cfg = KineticEnergyConfig()
+    p = detect_procedures(pixels, demo.valid, LABELS, FPS, cfg, predicted=predicted).procedures[2]
+    clearance = int(round(cfg.hand_clearance_s * FPS))
+    assert p.target == tgt and abs(p.i_end - (b + 15 - clearance)) <= 1 and abs(p.i_start - a) <= 3
