@@ -69,8 +69,8 @@ def _errors(Y: np.ndarray, Y_ref: np.ndarray) -> dict:
             "max_angle_error_rad": float(np.linalg.norm(quat_error(Y[:, 3:], Y_ref[:, 3:]), axis=1).max())}
 
 
-def _ours(T: np.ndarray, Y: np.ndarray, regression: str = "lwr") -> np.ndarray:
-    dmp = CartesianDMP(n_weights=N_WEIGHTS, alpha_y=ALPHA_Y, beta_y=BETA_Y, alpha_x=ALPHA_X, dt=1.0 / RATE_HZ,
+def _ours(T: np.ndarray, Y: np.ndarray, regression: str = "lwr", n_weights: int = N_WEIGHTS) -> np.ndarray:
+    dmp = CartesianDMP(n_weights=n_weights, alpha_y=ALPHA_Y, beta_y=BETA_Y, alpha_x=ALPHA_X, dt=1.0 / RATE_HZ,
                        regression=regression)
     return dmp.imitate(T, Y).open_loop(T)[1]
 
@@ -99,6 +99,7 @@ def reference_match(T: np.ndarray, Y: np.ndarray) -> dict:
             "ours_vs_demo": _errors(ours, Y),
             "theirs_vs_demo": _errors(theirs, Y),
             "ours_lstsq_vs_demo": _errors(ours_ls, Y),
+            "ours_lwr_nbf50_vs_demo": _errors(_ours(T, Y, "lwr", 50), Y),  # LWR with learn's N_bf
             "ours_lstsq_vs_theirs": _errors(ours_ls, theirs),
             "theirs_default_vs_demo": _errors(theirs_default, Y),
             "theirs_default_one_step_later_vs_demo": _errors(theirs_default[:-1], Y[1:]),
@@ -173,6 +174,8 @@ def rows(result: dict) -> tuple[list[str], list[list]]:
     return ["measure", "value"], [
         ["ours (LWR) vs demo", mm(rm["ours_vs_demo"])],
         ["ours (lstsq) vs demo", mm(rm["ours_lstsq_vs_demo"])],
+        *([["ours (LWR, N_bf 50) vs demo", mm(rm["ours_lwr_nbf50_vs_demo"])]]
+          if "ours_lwr_nbf50_vs_demo" in rm else []),
         ["movement_primitives (Euler) vs demo", mm(rm["theirs_vs_demo"])],
         ["movement_primitives (default RK4) vs demo", mm(rm["theirs_default_vs_demo"])],
         ["ours vs movement_primitives", mm(rm)],
