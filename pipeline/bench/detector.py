@@ -10,6 +10,7 @@ once and cached under ``runs/bench_cache/detector/`` (keyed by a hash of the sim
 benches). A part with fewer than ``MIN_VISIBLE_PX`` visible pixels (hidden by the hand or another part) is a
 "don't care" region (COCO iscrowd): neither a miss nor a false positive.
 The recordings have no hand boxes, so the hand class is not scored (``hand``: "not available").
+``DETECTOR_BENCH_WEIGHTS`` scores another weights file than the default (e.g. ``assets/models/yolox_nano_v3.pt``).
 ``fps_cpu`` is the whole ``Detector.detect`` call (letterbox, network, NMS) at batch 1 with 2 torch threads, on the
 same frames; ``fps_cpu_1thread`` the same with one thread. The machine's load average is recorded beside them: on a
 shared 2-core machine a 2-thread OpenMP team waits for its slower thread at every layer, so under load the 1-thread
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.errors import UserError
 from pipeline.product import PART_NAMES, ROOT
 
 CACHE = ROOT / "runs" / "bench_cache" / "detector"
@@ -129,7 +131,10 @@ def run(seed: int = 0) -> dict:
         ids += i
     gt = _merge(gts)
     images = [read_image_rgb(p) for p in paths]
-    det = Detector.load(DEFAULT_WEIGHTS)
+    weights = Path(os.environ.get("DETECTOR_BENCH_WEIGHTS", DEFAULT_WEIGHTS))
+    if not weights.is_file():
+        raise UserError(f"DETECTOR_BENCH_WEIGHTS: no weights file {weights}")
+    det = Detector.load(weights)
     m = evaluate(det, images, gt, ids, classes=PART_NAMES)
 
     step = max(1, len(images) // FPS_FRAMES)
@@ -145,7 +150,7 @@ def run(seed: int = 0) -> dict:
             "fps_threads": FPS_THREADS, "fps_cpu_1thread": fps[1],
             "fps_cpu_omp_passive": fps_passive, "load_average_1min": round(load0, 2),
             "model": det.model_name,
-            "input_size": [det.input_hw[1], det.input_hw[0]], "weights": str(DEFAULT_WEIGHTS.relative_to(ROOT)),
+            "input_size": [det.input_hw[1], det.input_hw[0]], "weights": str(weights),
             "nms": NMS_BACKEND, "demos": [{"seed": s, "layout": lay} for s, lay in DEMOS],
             "frame_stride": FRAME_STRIDE, "min_visible_px": MIN_VISIBLE_PX,
             "targets": {"map50": 0.95, "map50_95": 0.75, "fps_cpu": 30}}
