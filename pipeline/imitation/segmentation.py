@@ -79,6 +79,7 @@ class KineticEnergyConfig:
     merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
     trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
     settle_radius_px: float = 4.0  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
+    max_hidden_motion_s: float = 4.0  # longest loss inside a motion run still counted as motion (_motion_mask)
     hand_clearance_s: float = 0.4  # release → the part seen again as the hand withdraws (_trim; dev demos 300, 302)
     infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
 
@@ -388,8 +389,9 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
         # energy there is unknown, not zero: the floor keeps W̄ > 0, so the run stays one interval. With zeros,
         # the frame the part is re-found in (seed 302: gear3 hidden by the hand for 3 s onto shaft2) was a 1-frame
         # interval, and Algorithm 1 raised Ŵ until the slow insertions of every procedure were cut off.
-        gap = ~known[a:b]
-        fill[a:b][gap] = f.noise_floor[j]
+        for p, q in _runs(~known[a:b]):  # … but a part hidden for longer than a procedure lasts is not moving
+            if q - p <= cfg.max_hidden_motion_s * fps:  # all that time (seed 408: shaft1 hidden for 23 s in its hole)
+                fill[a + p : a + q] = f.noise_floor[j]
         fill[a - k_in : a] = f.energy[a, j] * (np.arange(1, k_in + 1) / (k_in + 1)) ** 2  # the onset ramp
         keep[a - k_in : a] = True
         fill[b : b + k_out] = f.energy[b - 1, j] * (np.arange(k_out, 0, -1) / (k_out + 1)) ** 2

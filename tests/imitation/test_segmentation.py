@@ -361,3 +361,24 @@ def test_prediction_in_the_hand_after_the_release_is_not_the_part():
     p = detect_procedures(pixels, demo.valid, LABELS, FPS, cfg, predicted=predicted).procedures[2]
     clearance = int(round(cfg.hand_clearance_s * FPS))
     assert p.target == tgt and abs(p.i_end - (b + 15 - clearance)) <= 1 and abs(p.i_start - a) <= 3
+
+
+def test_a_loss_inside_a_motion_counts_as_motion_only_as_long_as_a_procedure_lasts():
+    """A short loss inside a motion run keeps W̄ at the floor (the part goes on moving while hidden); a part hidden
+    for longer than a procedure lasts (seed 408: shaft1 hidden 23 s in its hole) is not moving all that time, so
+    its loss adds nothing (it had merged two procedures into one interval)."""
+    from pipeline.imitation.segmentation import EnergyFeatures, _motion_mask
+
+    T = 400
+    pos = np.zeros((T, 1, 2))
+    pos[:, 0, 0] = np.linspace(0.0, 200.0, T)  # moving all the time it is seen
+    known = np.ones((T, 1), bool)
+    known[50:70] = False  # 0.7 s hidden
+    known[100:300] = False  # 6.7 s hidden
+    vel = np.where(known[..., None], 15.0, 0.0) * np.array([1.0, 0.0])
+    energy = np.where(known, 112.5, 0.0)
+    f = EnergyFeatures(velocity=vel, position=np.where(known[..., None], pos, np.nan), known=known, energy=energy,
+                       noise_floor=np.array([5.0]))
+    keep, _, fill = _motion_mask(f, 0, KineticEnergyConfig(), FPS)
+    assert keep[:330].all()
+    assert (fill[50:70] == 5.0).all() and (fill[100:300] == 0.0).all()
