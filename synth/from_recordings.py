@@ -25,13 +25,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from pipeline.bench.detector import MIN_BOX_PX, MIN_VISIBLE_PX  # the bench's don't-care rule, not a copy of it
 from pipeline.errors import UserError
 from pipeline.io.atomic import atomic_dir
 from synth.coco import ANNOTATIONS, categories, file_name
 from synth.config import CLASS_NAMES
-
-MIN_VISIBLE_PX = 40  # = pipeline.bench.detector.MIN_VISIBLE_PX
-MIN_BOX_PX = 3
 
 
 def _boxes(rec: Path) -> tuple[list[str], np.ndarray, np.ndarray]:

@@ -147,27 +147,40 @@ def icp_baseline(rec: Recording, poses_ours: np.ndarray, inits: list[tuple[int, 
     return T_all, t_icp
 
 
+def _translation_errors_mm(T_est: np.ndarray, valid: np.ndarray, T_gt: np.ndarray, vis: np.ndarray,
+                           j: int) -> tuple[np.ndarray, np.ndarray]:
+    """(frames with an estimate among the visible ones (T,) bool, their translation errors in mm) of part j."""
+    ok = vis & valid[:, j] & np.all(np.isfinite(T_est[:, j]), axis=(1, 2))
+    return ok, np.linalg.norm(T_est[ok, j, :3, 3] - T_gt[ok, j, :3, 3], axis=1) * 1000
+
+
+def tracked_fractions(T_est: np.ndarray, valid: np.ndarray, T_gt: np.ndarray, visible: np.ndarray) -> dict:
+    """``tracked_fraction`` per part and over all parts: visible frames with an estimate < 1 cm off."""
+    counts = {p: (int(np.sum(_translation_errors_mm(T_est, valid, T_gt, visible[:, j], j)[1] < 10.0)),
+                  int(visible[:, j].sum())) for j, p in enumerate(PART_NAMES)}
+    return {"per_part": {p: a / max(b, 1) for p, (a, b) in counts.items()},
+            "all": sum(a for a, _ in counts.values()) / max(sum(b for _, b in counts.values()), 1)}
+
+
 def score(T_est: np.ndarray, valid: np.ndarray, T_gt: np.ndarray, visible: np.ndarray) -> dict:
-    per_part, te_all, re_all, ad_all, tr_all = {}, [], [], [], []
+    per_part, te_all, re_all, ad_all = {}, [], [], []
+    tracked = tracked_fractions(T_est, valid, T_gt, visible)
     for j, p in enumerate(PART_NAMES):
         vis = visible[:, j]
-        ok = vis & valid[:, j] & np.all(np.isfinite(T_est[:, j]), axis=(1, 2))
-        te = np.linalg.norm(T_est[ok, j, :3, 3] - T_gt[ok, j, :3, 3], axis=1) * 1000
+        ok, te = _translation_errors_mm(T_est, valid, T_gt, vis, j)
         re = rotation_error_deg(T_est[ok, j, :3, :3], T_gt[ok, j, :3, :3], p)
         Te = np.where(ok[:, None, None], T_est[:, j], np.nan)[vis]
         ad = adds(Te, T_gt[vis, j], load_model(p).vertices)
-        tracked = float(np.sum(te < 10.0) / max(vis.sum(), 1))
         per_part[p] = {"median_translation_error_mm": float(np.median(te)) if len(te) else None,
                        "median_rotation_error_deg": float(np.median(re)) if len(re) else None,
-                       "adds_auc": adds_auc(ad), "tracked_fraction": tracked, "visible_frames": int(vis.sum())}
+                       "adds_auc": adds_auc(ad), "tracked_fraction": float(tracked["per_part"][p]),
+                       "visible_frames": int(vis.sum())}
         te_all.append(te)
         re_all.append(re)
         ad_all.append(ad)
-        tr_all.append((np.sum(te < 10.0), vis.sum()))
     te, re = np.concatenate(te_all), np.concatenate(re_all)
     return {"median_translation_error_mm": float(np.median(te)), "median_rotation_error_deg": float(np.median(re)),
-            "adds_auc": adds_auc(np.concatenate(ad_all)),
-            "tracked_fraction": float(sum(a for a, _ in tr_all) / max(sum(b for _, b in tr_all), 1)),
+            "adds_auc": adds_auc(np.concatenate(ad_all)), "tracked_fraction": float(tracked["all"]),
             "per_part": per_part}
 
 
@@ -194,10 +207,10 @@ def bench_demo(folder: Path, boxes: str = "detector", max_frames: int | None = N
     visible = px >= 0.25 * np.nanmedian(np.where(px > 0, px, np.nan), axis=0, keepdims=True)
     ours = score(rep.poses, rep.valid, gt, visible)
     _, motion_poses, known = rep.motion()  # + the fingertip-following prediction of a part hidden in the hand
-    with_hand = score(motion_poses, known, gt, visible)
-    ours["tracked_fraction_with_in_hand"] = with_hand["tracked_fraction"]
+    with_hand = tracked_fractions(motion_poses, known, gt, visible)  # (no ADD-S a second time: only this figure)
+    ours["tracked_fraction_with_in_hand"] = float(with_hand["all"])
     for name, part in ours["per_part"].items():
-        part["tracked_fraction_with_in_hand"] = with_hand["per_part"][name]["tracked_fraction"]
+        part["tracked_fraction_with_in_hand"] = float(with_hand["per_part"][name])
     ours["fps"] = res["fps"]
     ours["profile_s"] = res["profile_s"]
     T_icp, t_icp = icp_baseline(rec, rep.poses, inits, progress)

@@ -318,18 +318,14 @@ def _position_near(pos: np.ndarray, i: int, s: int, after: bool) -> np.ndarray:
 
 def _loss_before(known: np.ndarray, i: int) -> int:
     """First frame of the loss (run of unknown frames) that ends just before frame i; i if frame i-1 is known."""
-    k = i
-    while k > 0 and not known[k - 1]:
-        k -= 1
-    return k
+    seen = np.flatnonzero(known[:i])
+    return int(seen[-1]) + 1 if len(seen) else 0
 
 
 def _loss_after(known: np.ndarray, i: int) -> int:
     """End (exclusive) of the loss that starts at frame i; i if frame i is known."""
-    k = i
-    while k < len(known) and not known[k]:
-        k += 1
-    return k
+    seen = np.flatnonzero(known[i:])
+    return i + int(seen[0]) if len(seen) else len(known)
 
 
 def _onset_frames(d_px: float, v_px_s: float, fps: float, room: int) -> int:
