@@ -140,6 +140,49 @@ def test_reinitialises_after_the_part_is_teleported(gear_scene):
     assert per.reinits["gear1"] >= 1 and et < 2.0 and er < 2.0, (et, er, per.reinits)
 
 
+def _cover(rgb, depth, box, visible_frac):
+    """An occluder 5 cm in front of the part (skin-coloured) over all of ``box`` but its right ``visible_frac``."""
+    rgb, depth = rgb.copy(), depth.copy()
+    x1, y1, x2, y2 = box.astype(int)
+    xe = int(x2 - visible_frac * (x2 - x1))
+    z = np.median(depth[y1:y2, x1:x2][depth[y1:y2, x1:x2] > 0])
+    depth[y1 - 4:y2 + 4, x1 - 4:xe] = z - 0.05
+    rgb[y1 - 4:y2 + 4, x1 - 4:xe] = (225, 180, 150)
+    return rgb, depth
+
+
+def _tracked_at_rest(s, T):
+    rgb, depth, box, T_gt = s.render(T)
+    trk = PartTracker("gear1")
+    assert trk.init_from_box(Frame.make(rgb, depth, s.camera.K), box, s.camera.T_base_cam[:3, :3].T @ [0, 0, 1.0])
+    for _ in range(3):
+        trk.track(Frame.make(rgb, depth, s.camera.K))
+    assert trk.valid
+    return trk, rgb, depth, box, T_gt
+
+
+def test_a_mostly_covered_part_stays_valid_only_while_its_visible_rest_confirms_it(gear_scene):
+    s = gear_scene
+    T = table_pose(0.5, 0.0, 0.2)
+    trk, rgb, depth, box, T_gt = _tracked_at_rest(s, T)
+    for _ in range(5):  # a hand over 85 % of it: what is left in view still shows the part where it was
+        trk.track(Frame.make(*_cover(rgb, depth, box, 0.15), s.camera.K))
+    assert trk.visible < trk.cfg.min_visible and trk.valid and errors(trk.T, T_gt, "gear1")[0] < 2.0
+    # the hand takes it away (4 cm) under the same cover: the uncovered strip shows table, not the gear
+    rgb2, depth2, _, _ = s.render(table_pose(0.5, 0.04, 0.2))
+    for _ in range(3):
+        trk.track(Frame.make(*_cover(rgb2, depth2, box, 0.15), s.camera.K))
+    assert not trk.valid
+
+
+def test_the_motion_model_extrapolates_only_well_seen_fits(gear_scene):
+    s = gear_scene
+    trk, rgb, depth, box, _ = _tracked_at_rest(s, table_pose(0.5, 0.0, 0.2))
+    assert trk.T_prev is not None  # fully in view and valid: its last increment is extrapolated next frame
+    trk.track(Frame.make(*_cover(rgb, depth, box, 0.4), s.camera.K))  # 60 % covered: valid, but an axis may be unseen
+    assert trk.valid and trk.visible < trk.cfg.velocity_min_visible and trk.T_prev is None
+
+
 @pytest.mark.parametrize("part, yaw_deg", [("gear0", 37.0), ("baseplate", 128.0)])
 def test_observe_recovers_the_yaw_of_a_part_on_the_table(part, yaw_deg):
     s = Scene(part, seed=1, renderer="tiny")  # a second EGL client next to gear_scene's would go stale

@@ -20,7 +20,8 @@ is seen through a few pixels of teeth only, and undamped it jumps between neighb
 Quality = √(depth inlier fraction · region contrast): the fraction of unoccluded surface points
 within 5 mm of the measured depth, times the mean foreground posterior inside the contour minus
 outside (scale 1, clipped to [0, 1]); both must be good. A part whose surface points are mostly
-(> 70 %) hidden behind nearer measurements is *occluded*: its pose is held and reported invalid.
+(> 70 %) hidden behind nearer measurements is *occluded*: its pose is held, and reported valid only while
+the part of it still in view (at least 10 %) confirms the held pose with quality >= 0.8.
 
 Simplifications / additions against ICG (Stoiber et al. 2022), documented where they live:
 * a constant-velocity prediction of the start pose (the demonstrator's hand moves parts fast);
@@ -75,6 +76,11 @@ class TrackerConfig:
     valid_quality: float = 0.6  # reported valid at or above
     lost_quality: float = 0.5  # below this (when visible) the part is re-detected
     min_visible: float = 0.3  # fraction of surface points not occluded, else "occluded"
+    # an occluded part (visible < min_visible) stays valid at its held pose while at least this fraction of its
+    # surface is in view and confirms the pose with at least this quality (few points: a stricter bar)
+    occluded_min_visible: float = 0.1
+    occluded_valid_quality: float = 0.8
+    velocity_min_visible: float = 0.5  # the motion model extrapolates only fits with this much surface in view
     # the part's CAD colour (assembly.json) must be seen on at least this fraction of its visible surface, else
     # the quality is scaled down (0 disables): a shaft model fits any cylinder, the demonstrator's fingers too
     min_colour_fit: float = 0.25
@@ -232,8 +238,18 @@ class PartTracker:
         ev = self.evaluate(frame, T)
         q, vis = ev[0], ev[1]
         jump = np.linalg.norm(T[:3, 3] - self.T[:3, 3]) > max(0.05, 2 * self.model.radius)
+        q_held = 0.0
         if vis < self.cfg.min_visible:  # hidden at the refined pose: also at the pose we started from?
-            vis = self.evaluate(frame, self.T)[1]
+            q_held, vis = self.evaluate(frame, self.T)[:2]
+        cfg = self.cfg
+        if not jump and cfg.occluded_min_visible <= vis < cfg.min_visible and q_held >= cfg.occluded_valid_quality:
+            # mostly hidden, but what is in view of the held pose confirms it (a shaft under the gear put on it,
+            # a gear behind the demonstrator's wrist): the part is still there. Hold the pose (too few points to
+            # refine it safely), report it valid, learn no colours. Seed 201: 247 of 503 missed frames were such.
+            self.visible, self.valid, self.quality, self.T_prev = vis, True, q_held, None
+            self.R_last_valid = self.T[:3, :3].copy()
+            self.hidden_frames = self.lost_frames = 0
+            return
         if vis < self.cfg.min_visible or jump:  # hidden (or diverged): hold the last pose, report it invalid
             self.visible, self.valid, self.quality, self.T_prev = vis, False, 0.0 if jump else q, None
             if jump or vis >= self.cfg.min_visible:
@@ -244,7 +260,11 @@ class PartTracker:
         self.hidden_frames = 0
         was_valid, T_before = self.valid, self.T
         self._finish(frame, T, learn=True, ev=ev)
-        self.T_prev = T_before if (was_valid and self.valid) else None
+        # the constant-velocity prediction only from fits that constrain every direction: a mostly covered part
+        # (a mounted shaft with the fingers on its top and its foot in the hole: its axial position unseen) slid
+        # 2-3 mm per frame along the axis, each frame extrapolating the last one's slip (seed 202, shaft2: 21 mm)
+        well_seen = self.visible >= self.cfg.velocity_min_visible
+        self.T_prev = T_before if (was_valid and self.valid and well_seen) else None
         self.lost_frames = self.lost_frames + 1 if self.quality < self.cfg.lost_quality else 0
 
     @property
