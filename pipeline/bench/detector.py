@@ -20,7 +20,6 @@ a fresh process with ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP threads sleep inst
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.bench.versions import sim_version
 from pipeline.errors import UserError
 from pipeline.product import PART_NAMES, ROOT
 
@@ -41,15 +41,6 @@ MIN_VISIBLE_PX = 40
 MIN_BOX_PX = 3
 FPS_FRAMES = 60
 FPS_THREADS = 2
-
-
-def sim_version() -> str:
-    """Hash of the simulator's code and models: a cached recording is reused only by the simulator that made it."""
-    h = hashlib.sha256()
-    for f in sorted([*(ROOT / "pipeline" / "sim").glob("*.py"), *(ROOT / "assets" / "cad").glob("*.urdf"),
-                     *(ROOT / "assets" / "cad").glob("*.json")]):
-        h.update(f.name.encode() + f.read_bytes())
-    return h.hexdigest()[:10]
 
 
 def demo_dir(seed: int, layout: str) -> Path:

@@ -30,11 +30,13 @@ WORKERS = int(os.environ.get("EXEC_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
 
 
 def _skill(seed: int):
+    from pipeline.bench.versions import imitation_version, perception_version
     from pipeline.imitation.learn import learn
     from pipeline.representation.replay import replay
     from pipeline.sim.record import RecordConfig, record
 
-    demo, rep, skill = CACHE / "demo", CACHE / "repr", CACHE / "skill"
+    # representation and skill are cached per code version (a tracker or segmentation change relearns them)
+    demo, rep, skill = CACHE / "demo", CACHE / f"repr_{perception_version()}", CACHE / f"skill_{imitation_version()}"
     if not (demo / "camera.json").is_file():
         record(demo, RecordConfig(seed=501 + seed), force=True, progress=False)
     if not (rep / "representation.npz").is_file():

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.bench.versions import perception_version
 from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
 from pipeline.imitation.chain import procedure_chain
 from pipeline.imitation.segmentation import SegmentationError
@@ -61,7 +62,8 @@ def prepared_demo(plan: dict) -> tuple[Path, Representation]:
     from pipeline.sim.record import RecordConfig, record
 
     name = f"s{plan['seed']}_{plan['layout']}_{'-'.join(plan['order'])}"
-    demo, rep_dir = CACHE / name / "demo", CACHE / name / "repr"
+    # the representation is cached per perception version: a detector or tracker change replays the demo
+    demo, rep_dir = CACHE / name / "demo", CACHE / name / f"repr_{perception_version()}"
     if not (demo / "gt" / "procedures.json").is_file():
         record(demo, RecordConfig(seed=plan["seed"], order=tuple(plan["order"]), layout=plan["layout"]),
                force=True, progress=False)
@@ -120,7 +122,8 @@ def run(seed: int = 0) -> dict:
             entry["param"] = {METHODS[name].param: tuned[name].param}
         methods[name] = entry
     return {"demos": len(test), "dev_demos": len(dev), "methods": methods, "per_demo": per_demo,
-            "test_plans": [d[0] for d in test], "dev_plans": [d[0] for d in dev]}
+            "test_plans": [d[0] for d in test], "dev_plans": [d[0] for d in dev],
+            "perception_version": perception_version()}
 
 
 def rows(result: dict) -> tuple[list[str], list[list]]:

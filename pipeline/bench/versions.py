@@ -1,0 +1,43 @@
+"""Code versions that key the benches' caches: a cached recording, representation or skill is reused only by
+the code that made it (a tracker change must not be measured on representations of the tracker before it).
+
+    >>> sim_version(), perception_version(), imitation_version()   # 10 hex digits each
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from pipeline.product import ROOT
+
+
+def code_version(files) -> str:
+    h = hashlib.sha256()
+    for f in sorted(Path(f) for f in files):  # (by name and content: the simulator's hash of sessions 1-7)
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:10]
+
+
+def _cad() -> list[Path]:
+    cad = ROOT / "assets" / "cad"
+    return [*cad.glob("*.urdf"), *cad.glob("*.json"), *cad.glob("*.obj")]
+
+
+def sim_version() -> str:
+    """The simulator's code and models (recordings)."""
+    cad = ROOT / "assets" / "cad"
+    return code_version([*(ROOT / "pipeline" / "sim").glob("*.py"), *cad.glob("*.urdf"), *cad.glob("*.json")])
+
+
+def perception_version() -> str:
+    """Detector + tracker code, the default detector weights and the CAD (representations)."""
+    from pipeline.representation.detector.classes import DEFAULT_WEIGHTS
+
+    return code_version([*(ROOT / "pipeline" / "representation").rglob("*.py"), DEFAULT_WEIGHTS, *_cad()])
+
+
+def imitation_version() -> str:
+    """Segmentation, chain, grasp and DMP code on top of the perception that fed them (skills)."""
+    return code_version([*(ROOT / "pipeline" / "imitation").rglob("*.py"),
+                         *(ROOT / "pipeline" / "representation").rglob("*.py"), *_cad()])
