@@ -337,8 +337,8 @@ def _onset_frames(d_px: float, v_px_s: float, fps: float, room: int) -> int:
     return int(min(room, np.ceil(2.0 * d_px / v_px_s * fps)))
 
 
-def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
-                 fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float,
+                 mass: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Kept motion runs, rejected runs and energy inferred inside losses of part j, each shape (T,).
 
     A run of energy above the part's noise floor is a motion only if it is seen for >= t̂ (the paper's assumption 2:
@@ -349,6 +349,10 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
     501, gear1 re-found 0.33 s after its lift, already at 90 px/s) started inside the loss: the run is extended
     back by τ = 2 d / v (:func:`_onset_frames`) with the energy ramping up as (k/τ)², and symmetrically a run that
     ends as the part is lost while still moving and re-appears at rest elsewhere (``infer_in_losses``).
+    A part seen at rest, lost, and re-found at rest far from there (HIDDEN_MOVE_FACTOR) moved while hidden with no
+    motion seen at all (seed 408: shaft1 paused above its hole, was pushed in under the hand and re-found seated
+    18 px lower): the loss up to the hand's clearance before it is seen again is a motion run of its own, at the
+    energy of the slowest motion that covers that distance in that time (:func:`_hidden_moves`).
     """
     above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
     above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
@@ -392,7 +396,34 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig,
         keep[a - k_in : a] = True
         fill[b : b + k_out] = f.energy[b - 1, j] * (np.arange(k_out, 0, -1) / (k_out + 1)) ** 2
         keep[b : b + k_out] = True
+    if cfg.infer_in_losses:
+        for a, b, e in _hidden_moves(f, j, keep, cfg, fps, mass):
+            keep[a:b], fill[a:b] = True, e
     return keep, reject, fill
+
+
+def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnergyConfig, fps: float,
+                  mass: float) -> list[tuple[int, int, float]]:
+    """(start, end, energy) of motions of part j that happened entirely inside a loss: the part rested before and
+    after it (no kept run touches the loss), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from
+    where it was lost — farther than the tracker's re-initialisation bias. The motion starts as it is lost (the
+    hand took or pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew),
+    at the constant speed that covers the distance in that time (for the "power" form, no speed is known: the
+    noise floor). A loss longer than ``max_hidden_motion_s`` is no evidence of when the part moved: skipped."""
+    known, pos, s = f.known[:, j], f.position[:, j], int(round(cfg.settle_s * fps))
+    clear = int(round(cfg.hand_clearance_s * fps))
+    out = []
+    for l0, l1 in _runs(~known):
+        if l0 == 0 or l1 >= len(known) or keep[l0 - 1] or keep[l1] or (l1 - l0) > cfg.max_hidden_motion_s * fps:
+            continue
+        d = float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - _rest_position(pos, l0 - s, l0)))
+        if not d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+            continue
+        end = max(l0 + 1, l1 - clear)
+        v = np.array([[d / ((end - l0) / fps), 0.0]])
+        e = float(_energy(v, np.zeros_like(v), mass, cfg, fps)[0]) if cfg.energy_form == "kinetic" else 0.0
+        out.append((l0, end, max(e, float(f.noise_floor[j]))))
+    return out
 
 
 def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: KineticEnergyConfig,
@@ -562,9 +593,10 @@ def detect_procedures(
     labels = [str(x) for x in labels]
     if len(labels) != np.shape(valid)[1] or len(set(labels)) != len(labels):
         raise ValueError(f"labels must be {np.shape(valid)[1]} unique names, got {labels}")
-    f = energy_features(pixels, valid, fps, cfg, cfg.mass_vector(labels))
+    mass = cfg.mass_vector(labels)
+    f = energy_features(pixels, valid, fps, cfg, mass)
     T, n = f.energy.shape
-    masks = [_motion_mask(f, j, cfg, fps) for j in range(n)]
+    masks = [_motion_mask(f, j, cfg, fps, float(mass[j])) for j in range(n)]
     moving = np.stack([k for k, _, _ in masks], axis=1)
     cleaned = np.where(np.stack([r for _, r, _ in masks], axis=1), 0.0, f.energy) + np.stack([e for *_, e in masks], 1)
     e_moving = cleaned * moving

@@ -382,3 +382,32 @@ def test_a_loss_inside_a_motion_counts_as_motion_only_as_long_as_a_procedure_las
     keep, _, fill = _motion_mask(f, 0, KineticEnergyConfig(), FPS)
     assert keep[:330].all()
     assert (fill[50:70] == 5.0).all() and (fill[100:300] == 0.0).all()
+
+
+def test_a_part_moved_only_while_hidden_makes_its_procedure_end_there():
+    """seed 408: shaft1 carried above its hole (seen), paused there, pushed in under the hand (lost all the while)
+    and re-found seated 18 px lower. The hidden push is part of its procedure: it ends the hand's clearance before
+    the part is seen again, not at the pause; a re-found offset at the tracker's bias (6 px) is no motion."""
+    order = [(*o[:4], 3.0) if o[0] == "shaft1" else o for o in ORDER]  # 3 s before gear1 is taken
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[1]  # shaft1
+    j = LABELS.index(tgt)
+    pause, hidden = 45, 30  # 1.5 s still above the hole, then 1 s lost
+    cfg = KineticEnergyConfig()
+    clearance = int(round(cfg.hand_clearance_s * FPS))
+
+    def with_push(push_px):
+        pixels, valid = demo.pixels.copy(), demo.valid.copy()
+        l0, l1 = b + pause, b + pause + hidden
+        pixels[l1:, j] += np.array([0.0, push_px])  # the part rests lower from then on
+        valid[l0:l1, j] = False
+        pixels[~valid] = np.nan
+        return detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures, l1
+
+    procs, l1 = with_push(18.0)
+    p = [q for q in procs if q.target == tgt]
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - (l1 - clearance)) <= 1
+    assert [q.target for q in procs] == [g[2] for g in demo.gt]
+    procs, _ = with_push(6.0)
+    p = [q for q in procs if q.target == tgt]
+    assert len(p) == 1 and abs(p[0].i_end - b) <= 3
