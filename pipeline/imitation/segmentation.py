@@ -41,6 +41,10 @@ REFERENCE_RULES = ("energy", "energy+proximity")
 # A part re-found after a loss this many × min_displacement_px from where it was lost moved while hidden (a
 # transport: seed 311, gear2 re-found 178 px away); closer, it may be the tracker's re-initialisation bias (~6 px)
 HIDDEN_MOVE_FACTOR = 3.0
+# A motion shorter than t̂ right after a kept motion of the same part continues it if it moves the part this many ×
+# min_displacement_px: more than a hand bump (4 px) or a tracker re-lock (~6 px); seed 309: shaft1's push into
+# its hole read 13 px (the tracker held the covered shaft 4 px short of its seat)
+CONTINUATION_FACTOR = 2.0
 ENERGY_FORMS = ("kinetic", "power")
 
 
@@ -80,6 +84,8 @@ class KineticEnergyConfig:
     trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
     settle_radius_px: float = 4.0  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
     max_hidden_motion_s: float = 4.0  # longest loss inside a motion run still counted as motion (_motion_mask)
+    # a far motion shorter than t̂ this soon after a kept motion of the same part continues it (_motion_mask)
+    continuation_gap_s: float = 2.0
     hand_clearance_s: float = 0.4  # release → the part seen again as the hand withdraws (_trim; dev demos 300, 302)
     infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
 
@@ -88,7 +94,8 @@ class KineticEnergyConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("min_floor_fraction", "min_pause_s", "min_displacement_px", "proximity_tie_px", "coaxial_px"):
+        for name in ("min_floor_fraction", "min_pause_s", "min_displacement_px", "proximity_tie_px", "coaxial_px",
+                     "continuation_gap_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 < self.threshold_step_fraction < 1:
@@ -360,6 +367,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     s = int(round(cfg.settle_s * fps))
     fill = np.zeros(len(above))
     known, pos, speed = f.known[:, j], f.position[:, j], np.linalg.norm(f.velocity[:, j], axis=1)
+    last_end = None  # end of the last kept run
     for a, b in _runs(above):
         p_start, p_end = _position_near(pos, a, s, False), _position_near(pos, b, s, True)
         k_in = k_out = 0  # frames of motion inferred inside the loss before / after the run
@@ -382,6 +390,13 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         # by the hand from its lift to above shaft2, seen for 0.2 s before the pause there: a 0.2 s run, kept)
         seen_s = f.known[a:b, j].sum() / fps + hidden_s
         ok = seen_s >= cfg.t_hat_s and moved
+        # shorter than t̂ but far (CONTINUATION_FACTOR) soon after a motion of the same part: the same procedure going
+        # on after a pause — t̂ bounds procedures, not their pieces (seed 309: shaft1 paused 1.5 s above its hole,
+        # then pushed in 18 px in 0.5 s, mostly under the hand; seen moving 0.37 s)
+        if not ok and disp >= CONTINUATION_FACTOR * cfg.min_displacement_px and last_end is not None:
+            ok = a - last_end <= cfg.continuation_gap_s * fps
+        if ok:
+            last_end = b
         (keep if ok else reject)[a:b] = True
         if not (ok and cfg.infer_in_losses):
             continue
@@ -454,7 +469,11 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     losses = _runs(~known[a:b])
     hidden = ~known if predicted is None else ~known | predicted[:, tgt]
     ends = _runs(hidden[a:b])  # at the end, a predicted stretch is a loss too
-    if ends and (l0 := a + ends[-1][0]) > a and a + ends[-1][1] < b and np.all(off_end[a + ends[-1][1] : b] <= r):
+    # re-found "where it then rests": within a tracker re-lock's reach of that rest (seed 303: shaft1 re-found
+    # 4.6 px above its seat, the tracker converging onto it over 6 frames; with the settle radius the procedure
+    # lasted until the re-lock had settled, 22 frames past the release)
+    relock = max(r, CONTINUATION_FACTOR * cfg.min_displacement_px)
+    if ends and (l0 := a + ends[-1][0]) > a and a + ends[-1][1] < b and np.all(off_end[a + ends[-1][1] : b] <= relock):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
         # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
@@ -467,7 +486,7 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
             b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
                     clear)
     else:
-        rest = known & (e <= f.noise_floor[tgt]) & (off_end <= r)
+        rest = known & (e <= f.noise_floor[tgt]) & (off_end <= relock)
         if len(near := np.flatnonzero(rest[mid:b])):
             b = mid + int(near[0])
     if losses and (l1 := a + losses[0][1]) < b and losses[0][0] > 0 and np.all(off_start[a : a + losses[0][0]] <= r):

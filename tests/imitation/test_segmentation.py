@@ -411,3 +411,41 @@ def test_a_part_moved_only_while_hidden_makes_its_procedure_end_there():
     procs, _ = with_push(6.0)
     p = [q for q in procs if q.target == tgt]
     assert len(p) == 1 and abs(p[0].i_end - b) <= 3
+
+
+def test_a_short_far_motion_soon_after_the_parts_own_motion_continues_its_procedure():
+    """seed 309: shaft1 paused 1.5 s above its hole, then was pushed in 13 px in 0.37 s (shorter than t̂): the
+    same procedure going on. A 4 px nudge after the pause (a hand bump) does not extend it."""
+    order = [(*o[:4], 3.0) if o[0] == "shaft1" else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[1]
+    j = LABELS.index(tgt)
+
+    def with_push(push_px):
+        pixels = demo.pixels.copy()
+        p0 = b + 45
+        pixels[p0 : p0 + 11, j] += min_jerk(11)[:, None] * np.array([0.0, push_px])
+        pixels[p0 + 11 :, j] += np.array([0.0, push_px])
+        return [q for q in detect_procedures(pixels, demo.valid, LABELS, FPS).procedures if q.target == tgt], p0 + 11
+
+    p, end = with_push(13.0)
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - end) <= 3
+    p, _ = with_push(4.0)
+    assert len(p) == 1 and abs(p[0].i_end - b) <= 3
+
+
+def test_o_plus_re_found_a_re_lock_away_from_its_rest_still_ends_inside_the_loss():
+    """seed 303: shaft1 lost going into its hole, re-found 4.6 px above its seat and converging onto it over 6
+    frames (the tracker re-locking): the procedure ends inside the loss, not when the re-lock has settled."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[3]
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    valid[b - 4 : b + 16, j] = False
+    pixels = demo.pixels.copy()
+    pixels[~valid] = np.nan
+    pixels[b + 16 : b + 22, j] += np.linspace(4.6, 0.0, 6)[:, None] * np.array([0.0, -1.0])
+    cfg = KineticEnergyConfig()
+    p = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures[3]
+    # the hand's clearance before it is seen again (b + 16 − 12 frames), not b + 22
+    assert p.target == tgt and p.i_end == b + 16 - int(round(cfg.hand_clearance_s * FPS))
