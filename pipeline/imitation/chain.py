@@ -186,10 +186,12 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
     out: list = []
     for proc in procs:
         jt = labels.index(proc.target)
-        later = int(proc.i_end) + np.flatnonzero(valid[int(proc.i_end):, jt])[:s]
+        # where O+ rests: the median over its first valid second after the end (seed 406: gear1 read 8.5 mm off its
+        # shaft in the first 0.3 s, the tracker still re-locking as the hand withdrew)
+        later = int(proc.i_end) + np.flatnonzero(valid[int(proc.i_end):, jt])[: int(round(fps))]
         cands = set()
         if len(later):
-            p_t = mean_pose(poses[later, jt])[:3, 3]
+            p_t = np.median(poses[later, jt, :3, 3], axis=0)
             # a candidate support is static during this procedure, but O+ landing on it often hides it (a gear
             # around a shaft): read its pose in the valid frames nearest the end, from the start of the
             # procedure to a few settle windows after it

@@ -252,6 +252,20 @@ def test_support_hidden_after_landing_is_read_from_before():
     assert refine_references([Proc("gear1", "baseplate")], poses, valid, labels, FPS)[0].reference == "baseplate"
 
 
+def test_o_plus_rest_is_read_over_a_second_not_its_first_re_locking_frames():
+    """seed 406: gear1's track read 9 mm off its shaft for the first 0.3 s after the release (re-locking as the
+    hand withdrew): its rest position over a second still puts it on the shaft."""
+    labels = ["baseplate", "shaft1", "gear1"]
+    n = 90
+    poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(3, axis=1)
+    poses[:, 1, :3, 3] = [-0.03, 0.01, 0.002]  # shaft1 in its hole
+    poses[:, 2, :3, 3] = [-0.03, 0.01, 0.012]  # gear1 on it once placed …
+    poses[30:39, 2, :3, 3] += [0.0, -0.0095, 0.0]  # … read 9.5 mm off for 0.3 s after the end
+    valid = np.ones((n, 3), bool)
+    out = refine_references([Placement("gear1", "baseplate", 10, 30)], poses, valid, labels, FPS)
+    assert out[0].reference == "shaft1"
+
+
 def test_support_placed_earlier_is_read_from_its_consensus_on_the_plate():
     """A shaft placed by an earlier procedure whose track drifts as a gear lands on it (the gear hides it; demo
     seed 0: shaft1 read 12 mm off): its pose on the plate since its placement still makes it the support."""
