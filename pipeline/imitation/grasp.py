@@ -10,7 +10,7 @@ magenta thumb tip and a cyan index tip (pipeline/sim/hand.py), so a colour local
 same two keypoints in the colour image; depth back-projects them (Eq. 3). Only camera data is used.
 
 Gripper pose (TCP frame: +Z approach, fingers along ±Y):
-  * position: the fingertip midpoint, in O+'s frame (for a round part moved onto its axis, at that height);
+  * position: the fingertip midpoint, in O+'s frame;
   * approach: along O+'s assembly axis, from above (TCP +Z = −Z of the part), as the paper's robot
     grasps along the assembly direction;
   * finger line: the thumb→index direction projected onto the part's XY plane (the person pinched
@@ -56,7 +56,7 @@ def cad_grasp(height_m: float) -> Grasp:
 
 
 def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], K: np.ndarray,
-                    cad_height_m: float, on_axis: bool = False) -> Grasp:
+                    cad_height_m: float) -> Grasp:
     """Grasp from the frames around t_start: [(rgb, depth_m, T_cam_part (4, 4), uv_part (2,))], the part's pose
     and pixel from the tracker in that frame; ``cad_height_m`` is used only by the fallback.
 
@@ -64,11 +64,6 @@ def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     (the part moves rigidly with the hand). The hand is still closing before the lift, so only the frames
     whose tip distance is within ``CLOSED_TOL_M`` of the smallest one are kept (the closed grasp), and their
     median is taken (robust to a bad frame).
-
-    ``on_axis`` (a round part: gear, shaft): the grasp point is moved onto the part's axis at the demonstrated
-    height, keeping the finger line. Parallel jaws closing on a round part off its diameter squeeze a chord and
-    turn or slip it; the person's pinch is read a few mm off the axis (demo 501: gear1 4.6 mm across the finger
-    line from 6 frames, shaft1 3.8 mm on a 6 mm radius). Our addition; the paper uses the midpoint as is.
     """
     thumbs, indexes = [], []
     for rgb, depth, T_cam_part, uv in frames:
@@ -86,13 +81,10 @@ def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     closed = aperture <= aperture.min() + CLOSED_TOL_M
     thumb, index = np.median(thumbs[closed], axis=0), np.median(indexes[closed], axis=0)
     mid = 0.5 * (thumb + index)
-    off_axis_mm = 1000.0 * float(np.linalg.norm(mid[:2]))
-    if on_axis:
-        mid = np.array([0.0, 0.0, mid[2]])
     T = _tcp_in_part(mid, index - thumb)
     if T is None:  # tips one above the other: no finger line across the part
         return cad_grasp(cad_height_m)
     detail = {"thumb_tip_part": thumb.tolist(), "index_tip_part": index.tolist(),
               "aperture_m": float(np.linalg.norm(index - thumb)), "frames_with_both_tips": len(thumbs),
-              "frames_closed": int(closed.sum()), "midpoint_off_axis_mm": off_axis_mm, "centred_on_axis": on_axis}
+              "frames_closed": int(closed.sum())}
     return Grasp(T, "hand", detail)

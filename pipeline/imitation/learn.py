@@ -36,7 +36,7 @@ from pipeline.imitation.skill import Skill, SkillProcedure
 from pipeline.io.atomic import atomic_dir, check_output_dir
 from pipeline.io.recording import Recording
 from pipeline.io.representation import Representation
-from pipeline.product import PART_NAMES, load_assembly, yaw_period
+from pipeline.product import PART_NAMES, load_assembly
 from pipeline.report import table
 
 log = logging.getLogger(__name__)
@@ -163,8 +163,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
                if rep.valid[i, jt]]
         frames = [(*f, rep.poses[i, jt], rep.pixels[i, jt]) for i, f in ((i, rec.frame(i)) for i in idx)
                   if f[0] is not None]
-        round_part = yaw_period(proc.target) < 2 * np.pi - 1e-9  # gears and shafts: grasp across the axis
-        grasp = grasp_from_demo(frames, K, cad_height_m(proc.target), on_axis=round_part)
+        grasp = grasp_from_demo(frames, K, cad_height_m(proc.target))
         dmp = CartesianDMP(n_weights=cfg.n_weights, regression=cfg.regression,
                            scale_eps=cfg.scale_eps).imitate(e.demo_T, e.demo_Y)
         _, Y_rep = dmp.configure().open_loop(e.demo_T)

@@ -131,21 +131,6 @@ def test_fingertips_found_and_grasp_across_the_part():
     assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
 
 
-def test_grasp_of_a_round_part_is_centred_on_its_axis():
-    """A pinch read 5 mm off a gear's axis (demo 501, gear1): on a round part the jaws close across its axis at the
-    demonstrated height and finger line; with on_axis=False the midpoint is kept as demonstrated."""
-    T_cam_part = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(-120)) @ G.rot_z(0.4), [0.02, 0.05, 0.9])
-    thumb_p, index_p = np.array([-0.03, 0.009, 0.006]), np.array([0.03, 0.001, 0.006])  # midpoint 5 mm off
-    rgb, depth = _tips_image(*(G.transform_points(T_cam_part, x) for x in (thumb_p, index_p)))
-    frames = [(rgb, depth, T_cam_part, G.project(K, T_cam_part[:3, 3]))] * 4
-    centred = grasp_from_demo(frames, K, 0.012, on_axis=True)
-    kept = grasp_from_demo(frames, K, 0.012)
-    assert np.allclose(centred.T_target_tcp[:2, 3], 0.0) and abs(centred.T_target_tcp[2, 3] - 0.006) < 3e-3
-    assert np.allclose(centred.T_target_tcp[:3, :3], kept.T_target_tcp[:3, :3])  # same finger line
-    assert np.linalg.norm(kept.T_target_tcp[:2, 3] - [0.0, 0.005]) < 3e-3
-    assert abs(centred.detail["midpoint_off_axis_mm"] - 5.0) < 3.0
-
-
 def test_grasp_falls_back_to_cad_without_marks():
     rgb, depth = np.full((480, 640, 3), 120, np.uint8), np.full((480, 640), 0.9, np.float32)
     g = grasp_from_demo([(rgb, depth, G.make_T(np.eye(3), [0, 0, 0.9]), np.array([320.0, 240.0]))] * 4, K, 0.012)
