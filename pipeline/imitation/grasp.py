@@ -15,7 +15,7 @@ Gripper pose (TCP frame: +Z approach, fingers along ±Y):
     grasps along the assembly direction;
   * finger line: the thumb→index direction projected onto the part's XY plane (the person pinched
     across the part, so the gripper's fingers close across it the same way).
-Fallback (``source = "cad"``), when the fingertips are not seen in enough frames: the part's centre at
+Fallback (``source = "cad"``), when the fingertips (closed on the part) are not seen in 3 frames: the part's centre at
 mid-height with the fingers along the part's X axis.
 """
 
@@ -79,6 +79,11 @@ def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     thumbs, indexes = np.array(thumbs), np.array(indexes)
     aperture = np.linalg.norm(indexes - thumbs, axis=1)
     closed = aperture <= aperture.min() + CLOSED_TOL_M
+    if closed.sum() < MIN_FRAMES:  # the closed grasp seen in 1-2 frames is no evidence of where the hand held it
+        g = cad_grasp(cad_height_m)  # (demo 501 gear1: a finger line from 2 closed frames failed 2 of 20 cases)
+        g.detail.update(frames_with_both_tips=len(thumbs), frames_closed=int(closed.sum()),
+                        reason="the closed hand seen in fewer than 3 frames")
+        return g
     thumb, index = np.median(thumbs[closed], axis=0), np.median(indexes[closed], axis=0)
     mid = 0.5 * (thumb + index)
     T = _tcp_in_part(mid, index - thumb)

@@ -131,6 +131,22 @@ def test_fingertips_found_and_grasp_across_the_part():
     assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
 
 
+def test_grasp_from_a_closed_hand_seen_in_fewer_than_3_frames_falls_back_to_cad():
+    """The tips seen in 5 frames, but closed on the part in only 2 (the hand still closing in the others): no
+    evidence of where it held the part (demo 501, gear1: that finger line failed 2 of 20 execute cases)."""
+    T_cam_part = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(-120)) @ G.rot_z(0.4), [0.02, 0.05, 0.9])
+    uv = G.project(K, T_cam_part[:3, 3])
+
+    def frame(half_m):
+        tips = (np.array([-half_m, 0.004, 0.006]), np.array([half_m, -0.004, 0.006]))
+        return (*_tips_image(*(G.transform_points(T_cam_part, x) for x in tips)), T_cam_part, uv)
+
+    closing = [frame(0.045), frame(0.045), frame(0.045)]
+    g = grasp_from_demo(closing + [frame(0.03)] * 2, K, 0.012)
+    assert g.source == "cad" and g.detail["frames_closed"] == 2 and g.detail["frames_with_both_tips"] == 5
+    assert grasp_from_demo(closing + [frame(0.03)] * 3, K, 0.012).source == "hand"
+
+
 def test_grasp_falls_back_to_cad_without_marks():
     rgb, depth = np.full((480, 640, 3), 120, np.uint8), np.full((480, 640), 0.9, np.float32)
     g = grasp_from_demo([(rgb, depth, G.make_T(np.eye(3), [0, 0, 0.9]), np.array([320.0, 240.0]))] * 4, K, 0.012)
