@@ -19,25 +19,27 @@ def code_version(files) -> str:
     return h.hexdigest()[:10]
 
 
-def _cad() -> list[Path]:
+def _cad(*patterns: str) -> list[Path]:
     cad = ROOT / "assets" / "cad"
-    return [*cad.glob("*.urdf"), *cad.glob("*.json"), *cad.glob("*.obj")]
+    return [f for pat in patterns for f in cad.glob(pat)]
+
+
+def _perception_files() -> list[Path]:
+    from pipeline.representation.detector.classes import DEFAULT_WEIGHTS
+
+    return [*(ROOT / "pipeline" / "representation").rglob("*.py"), DEFAULT_WEIGHTS, *_cad("*.urdf", "*.json", "*.obj")]
 
 
 def sim_version() -> str:
     """The simulator's code and models (recordings)."""
-    cad = ROOT / "assets" / "cad"
-    return code_version([*(ROOT / "pipeline" / "sim").glob("*.py"), *cad.glob("*.urdf"), *cad.glob("*.json")])
+    return code_version([*(ROOT / "pipeline" / "sim").glob("*.py"), *_cad("*.urdf", "*.json")])
 
 
 def perception_version() -> str:
     """Detector + tracker code, the default detector weights and the CAD (representations)."""
-    from pipeline.representation.detector.classes import DEFAULT_WEIGHTS
-
-    return code_version([*(ROOT / "pipeline" / "representation").rglob("*.py"), DEFAULT_WEIGHTS, *_cad()])
+    return code_version(_perception_files())
 
 
 def imitation_version() -> str:
     """Segmentation, chain, grasp and DMP code on top of the perception that fed them (skills)."""
-    return code_version([*(ROOT / "pipeline" / "imitation").rglob("*.py"),
-                         *(ROOT / "pipeline" / "representation").rglob("*.py"), *_cad()])
+    return code_version([*(ROOT / "pipeline" / "imitation").rglob("*.py"), *_perception_files()])

@@ -186,7 +186,7 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
     out: list = []
     for proc in procs:
         jt = labels.index(proc.target)
-        # where O+ rests: the median over its first valid second after the end (seed 406: gear1 read 8.5 mm off its
+        # where O+ rests: the median over its first valid second after the end (seed 406: gear1 read 9 mm off its
         # shaft in the first 0.3 s, the tracker still re-locking as the hand withdrew)
         later = int(proc.i_end) + np.flatnonzero(valid[int(proc.i_end):, jt])[: int(round(fps))]
         cands = set()

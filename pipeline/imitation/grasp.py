@@ -72,17 +72,16 @@ def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
             T_part_cam = G.invert(T_cam_part)
             thumbs.append(G.transform_points(T_part_cam, th))
             indexes.append(G.transform_points(T_part_cam, ix))
-    if len(thumbs) < MIN_FRAMES:
-        g = cad_grasp(cad_height_m)
-        g.detail["frames_with_both_tips"] = len(thumbs)
-        return g
-    thumbs, indexes = np.array(thumbs), np.array(indexes)
+    thumbs, indexes = np.array(thumbs).reshape(-1, 3), np.array(indexes).reshape(-1, 3)
     aperture = np.linalg.norm(indexes - thumbs, axis=1)
-    closed = aperture <= aperture.min() + CLOSED_TOL_M
-    if closed.sum() < MIN_FRAMES:  # the closed grasp seen in 1-2 frames is no evidence of where the hand held it
-        g = cad_grasp(cad_height_m)  # (demo 501 gear1: a finger line from 2 closed frames failed 2 of 20 cases)
-        g.detail.update(frames_with_both_tips=len(thumbs), frames_closed=int(closed.sum()),
-                        reason="the closed hand seen in fewer than 3 frames")
+    closed = aperture <= aperture.min(initial=np.inf) + CLOSED_TOL_M
+    # the closed grasp seen in fewer than MIN_FRAMES frames is no evidence of where the hand held the part (demo 501
+    # gear1: a finger line from 2 closed frames failed 2 of 20 execute cases)
+    if closed.sum() < MIN_FRAMES:
+        g = cad_grasp(cad_height_m)
+        g.detail.update(frames_with_both_tips=len(thumbs), frames_closed=int(closed.sum()))
+        if len(thumbs):
+            g.detail["reason"] = f"the closed hand seen in fewer than {MIN_FRAMES} frames"
         return g
     thumb, index = np.median(thumbs[closed], axis=0), np.median(indexes[closed], axis=0)
     mid = 0.5 * (thumb + index)

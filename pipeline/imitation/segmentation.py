@@ -436,7 +436,7 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
             continue
         end = max(l0 + 1, l1 - clear)
         v = np.array([[d / ((end - l0) / fps), 0.0]])
-        e = float(_energy(v, np.zeros_like(v), mass, cfg, fps)[0]) if cfg.energy_form == "kinetic" else 0.0
+        e = float(_energy(v, np.zeros_like(v), mass, cfg, fps)[0])  # ("power": 0 without an acceleration)
         out.append((l0, end, max(e, float(f.noise_floor[j]))))
     return out
 
