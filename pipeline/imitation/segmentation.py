@@ -71,7 +71,11 @@ class KineticEnergyConfig:
     sg_polyorder: int = 2
     max_gap_s: float = 0.2  # invalid gaps up to this are interpolated; longer ones are losses (zero energy)
     noise_factor: float = 8.0  # noise floor = noise_factor × mean energy of pure tracker noise
-    min_floor_fraction: float = 1e-4  # floor never below this × max energy (noise-free input)
+    # floor never below this × the typical peak energy (noise-free input): the median over the parts that moved of
+    # each part's peak, not the overall peak — one tracker glitch (seed 703: gear3 jumped 100 px in a frame, peak
+    # 5e6 against ~1e5 for every real motion) would otherwise raise every part's floor 50× and cut the slow
+    # approach and insertion out of every procedure (all six procedures of 703 ended early, mIoU 0.60)
+    min_floor_fraction: float = 1e-4
     min_pause_s: float = 0.1  # idle gaps shorter than this are bridged; a rest >= 0.3 s stays a separation
     min_displacement_px: float = 5.0  # a motion run that moves its part less than this is jitter or a bump
     settle_s: float = 0.2  # window after a run / procedure where rest positions are read
@@ -305,7 +309,9 @@ def energy_features(
             energy[a:b, j] = _energy(d[1], d[2], m[j], cfg, fps)
     gain = _noise_gain(cfg.energy_form, cfg.median_window_s, cfg.sg_window_s, cfg.sg_polyorder, float(fps))
     floor = cfg.noise_factor * m * sigma**2 * gain
-    floor = np.maximum(floor, cfg.min_floor_fraction * max(energy.max(initial=0.0), 1e-12))
+    peaks = energy.max(axis=0, initial=0.0)
+    typical_peak = float(np.median(peaks[peaks > 0])) if (peaks > 0).any() else 0.0
+    floor = np.maximum(floor, cfg.min_floor_fraction * max(typical_peak, 1e-12))
     return EnergyFeatures(velocity=vel, position=pos, known=known, energy=energy, noise_floor=floor)
 
 

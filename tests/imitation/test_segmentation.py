@@ -449,3 +449,21 @@ def test_o_plus_re_found_a_re_lock_away_from_its_rest_still_ends_inside_the_loss
     p = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures[3]
     # the hand's clearance before it is seen again (b + 16 − 12 frames), not b + 22
     assert p.target == tgt and p.i_end == b + 16 - int(round(cfg.hand_clearance_s * FPS))
+
+
+def test_one_tracker_glitch_does_not_raise_every_parts_noise_floor():
+    # seed 703: gear3's track jumped ~100 px for a few frames (peak energy 5e6 against ~1e5 for every real
+    # motion); the floor's lower bound was a fraction of that overall peak, so every part's floor rose 50x and
+    # the slow approach and insertion were cut from all six procedures. The bound now follows the typical peak.
+    demo = make_demo(0)
+    g3 = LABELS.index("gear3")
+    a = demo.gt[1][1] + 10  # gear3 at rest, between procedures 2 and 3
+    pixels = demo.pixels.copy()
+    pixels[a : a + 4, g3] += np.array([300.0, 0.0])
+    seg = detect_procedures(pixels, demo.valid, LABELS, FPS)
+    clean = run(demo)
+    assert seg.noise_floor[g3] < 2 * clean.noise_floor[g3]
+    got = [(p.i_start, p.i_end, p.target, p.reference) for p in seg.procedures]
+    assert [g[2:] for g in got] == [g[2:] for g in demo.gt]
+    for (s, e, *_), (gs, ge, *_) in zip(got, demo.gt):
+        assert iou((s, e), (gs, ge)) > 0.9
