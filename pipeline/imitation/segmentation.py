@@ -34,6 +34,7 @@ from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.signal import savgol_filter
 
 from pipeline.errors import UserError
+from pipeline.intervals import runs as _runs
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +88,11 @@ class KineticEnergyConfig:
     merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
     trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
     settle_radius_px: float = 4.0  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
-    max_hidden_motion_s: float = 4.0  # longest loss inside a motion run still counted as motion (_motion_mask)
+    # longest loss still counted as motion, inside a motion run or as a whole hidden move (_motion_mask): longer
+    # than a transport with the hand covering the part before the lift and after the release (seed 711: gear1 lost
+    # for 5.2 s from the grasp to its seat; 4 s missed its procedure), shorter than a part sitting hidden (seed
+    # 408: shaft1 23 s in its hole under the hand); the fingertip carry gives up after 6 s too (carry.py)
+    max_hidden_motion_s: float = 6.0
     # a far motion shorter than t̂ this soon after a kept motion of the same part continues it (_motion_mask)
     continuation_gap_s: float = 2.0
     hand_clearance_s: float = 0.4  # release → the part seen again as the hand withdraws (_trim; dev demos 300, 302)
@@ -198,12 +203,6 @@ class Segmentation:
 def _odd_frames(seconds: float, fps: float, minimum: int) -> int:
     w = max(minimum, int(round(seconds * fps)))
     return w if w % 2 else w + 1
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Half-open [a, b) runs of True in a 1-D bool array."""
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
 def _bridge(mask: np.ndarray, max_len: int, also: np.ndarray | None = None) -> np.ndarray:
@@ -662,6 +661,8 @@ def detect_procedures(
     for a, b, tgt in accepted:
         acc = cleaned[a:b].sum(axis=0)
         end = np.array([_position_near(f.position[:, j], b, s, True) for j in range(n)])  # (n, 2)
+        if not np.isfinite(end[tgt]).all() and (i1 := _loss_after(f.known[:, tgt], b)) < T:
+            end[tgt] = _rest_position(f.position[:, tgt], i1, i1 + s)  # O+ hidden at its end: where it is re-found
         dist = np.linalg.norm(end - end[tgt], axis=1)
         ref, cands = _choose_reference(tgt, acc, e_moving[a:b].sum(axis=0), dist, procedures, labels, cfg)
         procedures.append(

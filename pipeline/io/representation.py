@@ -20,9 +20,16 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import UserError
+from pipeline.intervals import runs as _runs
 from pipeline.io.atomic import atomic_write_bytes
 
 FIELDS = ("labels", "t", "pixels", "poses", "valid")
+# A carry (a part followed with the fingertips) that gives up without the part, which is next measured back within
+# this of where it was last measured before, carried nothing: the hand left without it (seed 711: after shaft1's release the
+# withdrawing hand was followed as "shaft1" for 2.3 s, 335 px away, and shaft1 was then re-found in its hole,
+# where it had been all along). Default camera: 1 cm ≈ 6 px; a tracker re-lock lands within ~6 px.
+CARRY_RETURN_PX = 10.0
+CARRY_REST_FRAMES = 6  # measured frames whose median is "where it was" before / after the carry
 
 
 @dataclass
@@ -54,13 +61,35 @@ class Representation:
 
     @property
     def carried(self) -> np.ndarray:
-        """(T, n) bool: frames where a part was followed in the hand (never where it is valid)."""
+        """(T, n) bool: frames where a part was followed in the hand (never where it is valid), less the carries
+        the next measurement contradicts (:data:`CARRY_RETURN_PX`)."""
         if self.carried_pixels is None:
             return np.zeros(self.valid.shape, bool)
-        return np.isfinite(self.carried_pixels).all(axis=-1) & ~self.valid
+        c = np.isfinite(self.carried_pixels).all(axis=-1) & ~self.valid
+        for j in range(c.shape[1]):
+            for a, b in _runs(c[:, j]):
+                if self._carried_nothing(j, a, b):
+                    c[a:b, j] = False
+        return c
+
+    def _carried_nothing(self, j: int, a: int, b: int) -> bool:
+        """The carry [a, b) gave up without the part (it is not measured as the carry ends), and the part is next
+        measured back where it was before the carry, while the prediction strayed farther than that: what the
+        hand took away was not this part. (A carry that ends because the part is re-found on its seat — the
+        prediction following the withdrawing hand for a few frames after the release — is left to the
+        segmentation, which counts it as a loss at the procedure's end.)"""
+        seen = np.flatnonzero(self.valid[:, j])
+        before, after = seen[seen < a][-CARRY_REST_FRAMES:], seen[seen >= b][:CARRY_REST_FRAMES]
+        if not len(before) or not len(after) or after[0] == b:
+            return False
+        p0 = np.median(self.pixels[before, j], axis=0)
+        back = np.linalg.norm(np.median(self.pixels[after, j], axis=0) - p0) <= CARRY_RETURN_PX
+        strayed = np.linalg.norm(self.carried_pixels[a:b, j] - p0, axis=1).max() > CARRY_RETURN_PX
+        return bool(back and strayed)
 
     def motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(pixels, poses, known): the measurements, and where a part was hidden in the hand, its prediction."""
+        """(pixels, poses, known): the measurements, and where a part was hidden in the hand, its prediction
+        (:attr:`carried`)."""
         c = self.carried
         if not c.any():
             return self.pixels, self.poses, self.valid
@@ -110,3 +139,4 @@ class Representation:
                        z["quality"] if "quality" in z else None, *carried)
         except (ValueError, OSError) as e:
             raise UserError(f"{path} is not a valid representation file ({e})") from e
+

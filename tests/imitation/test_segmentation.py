@@ -467,3 +467,23 @@ def test_one_tracker_glitch_does_not_raise_every_parts_noise_floor():
     assert [g[2:] for g in got] == [g[2:] for g in demo.gt]
     for (s, e, *_), (gs, ge, *_) in zip(got, demo.gt):
         assert iou((s, e), (gs, ge)) > 0.9
+
+
+def test_a_part_hidden_for_its_whole_transport_still_makes_its_procedure():
+    """seed 711: gear1 covered by the hand from before its lift until after its release, 5.2 s, and re-found on its
+    shaft: a motion entirely inside the loss makes its procedure (from the loss to the hand's clearance before the
+    part is seen again); a loss of 4 s or more must not be dismissed as no evidence of motion."""
+    order = [(*o[:4], 3.0) if o[0] in ("shaft1", "gear1") else o for o in ORDER]  # 3 s of rest around gear1's
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, ref = demo.gt[2]  # gear1 → shaft1, 1.5 s of motion
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    l0, l1 = a - 45, b + 60  # lost 1.5 s before the lift until 2 s after the release: 5 s
+    valid[l0:l1, j] = False
+    pixels = demo.pixels.copy()
+    pixels[~valid] = np.nan
+    cfg = KineticEnergyConfig()
+    procs = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
+    assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
+    p = procs[2]
+    assert p.i_start == l0 and p.i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
