@@ -25,9 +25,9 @@ from pipeline.io.atomic import atomic_write_bytes
 
 FIELDS = ("labels", "t", "pixels", "poses", "valid")
 # A carry (a part followed with the fingertips) that gives up without the part, which is next measured back within
-# this of where it was last measured before, carried nothing: the hand left without it (seed 711: after shaft1's release the
-# withdrawing hand was followed as "shaft1" for 2.3 s, 335 px away, and shaft1 was then re-found in its hole,
-# where it had been all along). Default camera: 1 cm ≈ 6 px; a tracker re-lock lands within ~6 px.
+# this of where it was last measured before, carried nothing: the hand left without it (seed 711: after shaft1's
+# release the withdrawing hand was followed as "shaft1" for 2.3 s, 335 px away, and shaft1 was then re-found in its
+# hole, where it had been all along). Default camera: 1 cm ≈ 6 px; a tracker re-lock lands within ~6 px.
 CARRY_RETURN_PX = 10.0
 CARRY_REST_FRAMES = 6  # measured frames whose median is "where it was" before / after the carry
 
