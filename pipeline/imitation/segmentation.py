@@ -429,12 +429,21 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
     where it was lost — farther than the tracker's re-initialisation bias. The motion starts as it is lost (the
     hand took or pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew),
     at the constant speed that covers the distance in that time (for the "power" form, no speed is known: the
-    noise floor). A loss longer than ``max_hidden_motion_s`` is no evidence of when the part moved: skipped."""
+    noise floor). A loss longer than ``max_hidden_motion_s`` is no evidence of when the part moved: skipped.
+    Glimpses — the part seen for less than t̂ between two losses — are part of the loss: no rest is read from
+    them (seed 703: gear0 lowered 22 px onto its seat under the hand, seen for 8 and 3 frames on the way down,
+    so no single loss moved it 15 px, and its procedure ended 67 frames early)."""
     known, pos, s = f.known[:, j], f.position[:, j], int(round(cfg.settle_s * fps))
     clear = int(round(cfg.hand_clearance_s * fps))
+    lost = ~known
+    for a, b in _runs(known):
+        if a > 0 and b < len(known) and b - a < cfg.t_hat_s * fps:
+            lost[a:b] = True
     out = []
-    for l0, l1 in _runs(~known):
-        if l0 == 0 or l1 >= len(known) or keep[l0 - 1] or keep[l1] or (l1 - l0) > cfg.max_hidden_motion_s * fps:
+    for l0, l1 in _runs(lost):
+        if l0 == 0 or l1 >= len(known) or keep[l0 - 1] or (l1 - l0) > cfg.max_hidden_motion_s * fps:
+            continue
+        if keep[l1] and keep[l0:l1].all():  # seen moving as it is re-found, inferred back over the whole loss
             continue
         d = float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - _rest_position(pos, l0 - s, l0)))
         if not d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:

@@ -487,3 +487,25 @@ def test_a_part_hidden_for_its_whole_transport_still_makes_its_procedure():
     assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
     p = procs[2]
     assert p.i_start == l0 and p.i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
+
+
+def test_glimpses_of_a_part_moved_under_the_hand_do_not_split_its_hidden_motion():
+    """seed 703: gear0 lowered 22 px onto its seat under the hand, glimpsed for 8 and 3 frames on the way down: no
+    single loss moved it 15 px. Glimpses shorter than t̂ belong to the loss, which then moved it 18 px."""
+    order = [(*o[:4], 3.0) if o[0] == "shaft1" else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[1]  # shaft1
+    j = LABELS.index(tgt)
+    pixels, valid = demo.pixels.copy(), demo.valid.copy()
+    l0, l1 = b + 30, b + 90  # 1 s above the hole, then 2 s under the hand
+    valid[l0:l1, j] = False
+    for g0, g1, down in ((l0 + 15, l0 + 23, 6.0), (l0 + 35, l0 + 38, 12.0)):  # glimpses on the way down
+        valid[g0:g1, j] = True
+        pixels[g0:g1, j] += np.array([0.0, down])
+    pixels[l1:, j] += np.array([0.0, 18.0])
+    pixels[~valid] = np.nan
+    cfg = KineticEnergyConfig()
+    procs = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
+    assert [q.target for q in procs] == [g[2] for g in demo.gt]
+    p = procs[1]
+    assert abs(p.i_start - a) <= 3 and abs(p.i_end - (l1 - int(round(cfg.hand_clearance_s * FPS)))) <= 1
