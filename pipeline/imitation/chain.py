@@ -196,17 +196,23 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
             # around a shaft): read its pose in the valid frames nearest the end, from the start of the
             # procedure to a few settle windows after it
             near = np.arange(max(0, int(proc.i_start) - s), min(len(valid), int(proc.i_end) + 3 * s))
+            nearest = lambda j: near[valid[near, j]][  # noqa: E731  (part j's valid frames nearest the end)
+                np.argsort(np.abs(near[valid[near, j]] - int(proc.i_end)), kind="stable")[:s]]
             for j, name in enumerate(labels):
-                ok = near[valid[near, j]]
-                ok = ok[np.argsort(np.abs(ok - int(proc.i_end)), kind="stable")[:s]]
-                if j == jt or not len(ok) or name not in bounds:
+                if j == jt or name not in bounds:
                     continue
-                T_cand = mean_pose(poses[ok, j])
-                # a part placed by an earlier procedure: its consensus pose on the plate (placed_pose)
+                ok = nearest(j)
+                T_cand = mean_pose(poses[ok, j]) if len(ok) else None
+                # a part placed by an earlier procedure: its consensus pose on the plate (placed_pose), composed
+                # with the plate's pose near the end — also when it is hidden all through this procedure (seed 706:
+                # shaft1 covered by gear1 and the hand from gear1's lift to after its release)
                 placed = [int(q.i_end) for q in procs if q.target == name and int(q.i_end) <= int(proc.i_start)]
                 if placed:
-                    T_placed = placed_pose(poses, valid, labels, j, max(placed), int(proc.i_end), ok, 0)
+                    win = ok if len(ok) or "baseplate" not in labels else nearest(labels.index("baseplate"))
+                    T_placed = placed_pose(poses, valid, labels, j, max(placed), int(proc.i_end), win, 0)
                     T_cand = T_placed if T_placed is not None else T_cand
+                if T_cand is None:
+                    continue
                 x = G.transform_points(G.invert(T_cand), p_t)
                 lo, hi = bounds[name]
                 if np.all(x >= lo - tol_m) and np.all(x <= hi + tol_m):

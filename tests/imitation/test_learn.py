@@ -299,6 +299,11 @@ def test_support_placed_earlier_is_read_from_its_consensus_on_the_plate():
     assert [p.reference for p in out] == ["baseplate", "shaft1"]
     # without the shaft's own placement in the chain there is no consensus to read: the drifted track misses
     assert refine_references(procs[1:], poses, valid, labels, FPS)[0].reference == "baseplate"
+    # seed 706: the shaft hidden all through the gear's procedure (gear and hand over it) — its consensus on the
+    # plate before, composed with the plate near the end, still makes it the support
+    valid[60:, 1] = False
+    out = refine_references(procs, poses, valid, labels, FPS)
+    assert [p.reference for p in out] == ["baseplate", "shaft1"]
 
 
 def test_same_part_again_after_a_dropped_disturbance_is_one_procedure():
