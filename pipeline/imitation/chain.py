@@ -167,6 +167,12 @@ def placed_pose(poses: np.ndarray, valid: np.ndarray, labels: list[str], j: int,
     return mean_pose(poses[win, jb][plate_ok]) @ mean_pose(rel[d <= 0.003] if (d <= 0.003).sum() >= 3 else rel)
 
 
+def _nearest_valid(valid: np.ndarray, frames: np.ndarray, i: int, k: int) -> np.ndarray:
+    """The (at most) ``k`` of ``frames`` nearest frame ``i`` where ``valid`` (T,) holds."""
+    ok = frames[valid[frames]]
+    return ok[np.argsort(np.abs(ok - i), kind="stable")[:k]]
+
+
 def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float,
                       bounds: dict[str, np.ndarray] | None = None, tol_m: float = SUPPORT_TOL_M) -> list:
     """O⊥ checked in 3-D (beyond the paper's step 11, which reads pixel energies only).
@@ -196,19 +202,19 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
             # around a shaft): read its pose in the valid frames nearest the end, from the start of the
             # procedure to a few settle windows after it
             near = np.arange(max(0, int(proc.i_start) - s), min(len(valid), int(proc.i_end) + 3 * s))
-            nearest = lambda j: near[valid[near, j]][  # noqa: E731  (part j's valid frames nearest the end)
-                np.argsort(np.abs(near[valid[near, j]] - int(proc.i_end)), kind="stable")[:s]]
             for j, name in enumerate(labels):
                 if j == jt or name not in bounds:
                     continue
-                ok = nearest(j)
+                ok = _nearest_valid(valid[:, j], near, int(proc.i_end), s)
                 T_cand = mean_pose(poses[ok, j]) if len(ok) else None
                 # a part placed by an earlier procedure: its consensus pose on the plate (placed_pose), composed
                 # with the plate's pose near the end — also when it is hidden all through this procedure (seed 706:
                 # shaft1 covered by gear1 and the hand from gear1's lift to after its release)
                 placed = [int(q.i_end) for q in procs if q.target == name and int(q.i_end) <= int(proc.i_start)]
                 if placed:
-                    win = ok if len(ok) or "baseplate" not in labels else nearest(labels.index("baseplate"))
+                    win = ok
+                    if not len(ok) and "baseplate" in labels:  # hidden: the plate's frames near the end
+                        win = _nearest_valid(valid[:, labels.index("baseplate")], near, int(proc.i_end), s)
                     T_placed = placed_pose(poses, valid, labels, j, max(placed), int(proc.i_end), win, 0)
                     T_cand = T_placed if T_placed is not None else T_cand
                 if T_cand is None:
