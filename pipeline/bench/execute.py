@@ -93,12 +93,13 @@ def run(seed: int = 0) -> dict:
 
 
 def rows(result: dict) -> tuple[list[str], list[list]]:
+    rate = lambda m: f"{m['success_rate']:.1%}" if m["procedures"] else "-"  # noqa: E731  (no cases run: no rate)
     out = []
     for scenario, modes in result["scenarios"].items():
         c, o = modes["closed_loop"], modes["open_loop"]
-        out.append([scenario, c["cases"], f"{c['successes']}/{c['procedures']}", f"{c['success_rate']:.1%}",
-                    f"{o['successes']}/{o['procedures']}", f"{o['success_rate']:.1%}", c["collisions_detected"]])
+        out.append([scenario, c["cases"], f"{c['successes']}/{c['procedures']}", rate(c),
+                    f"{o['successes']}/{o['procedures']}", rate(o), c["collisions_detected"]])
     c, o = result["closed_loop"], result["open_loop"]
-    out.append(["all", c["cases"], "", f"{c['success_rate']:.1%}", "", f"{o['success_rate']:.1%}",
-                c["collisions_detected"]])
+    out.append(["all", c["cases"], f"{c['successes']}/{c['procedures']}", rate(c),
+                f"{o['successes']}/{o['procedures']}", rate(o), c["collisions_detected"]])
     return ["scenario", "cases", "closed ok", "closed %", "open ok", "open %", "collisions (closed)"], out
