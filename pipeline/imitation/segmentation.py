@@ -424,8 +424,9 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
 
 def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnergyConfig, fps: float,
                   mass: float) -> list[tuple[int, int, float]]:
-    """(start, end, energy) of motions of part j that happened entirely inside a loss: the part rested before and
-    after it (no kept run touches the loss), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from
+    """(start, end, energy) of motions of part j that happened inside a loss: the part rested before it (no kept
+    run ends where the loss begins; a kept run where it is re-found may reach back into the loss, not over all of
+    it), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from
     where it was lost — farther than the tracker's re-initialisation bias. The motion starts as it is lost (the
     hand took or pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew),
     at the constant speed that covers the distance in that time (for the "power" form, no speed is known: the
