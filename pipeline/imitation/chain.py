@@ -202,6 +202,8 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
             # around a shaft): read its pose in the valid frames nearest the end, from the start of the
             # procedure to a few settle windows after it
             near = np.arange(max(0, int(proc.i_start) - s), min(len(valid), int(proc.i_end) + 3 * s))
+            plate = (_nearest_valid(valid[:, labels.index("baseplate")], near, int(proc.i_end), s)
+                     if "baseplate" in labels else near[:0])
             for j, name in enumerate(labels):
                 if j == jt or name not in bounds:
                     continue
@@ -212,9 +214,7 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
                 # shaft1 covered by gear1 and the hand from gear1's lift to after its release)
                 placed = [int(q.i_end) for q in procs if q.target == name and int(q.i_end) <= int(proc.i_start)]
                 if placed:
-                    win = ok
-                    if not len(ok) and "baseplate" in labels:  # hidden: the plate's frames near the end
-                        win = _nearest_valid(valid[:, labels.index("baseplate")], near, int(proc.i_end), s)
+                    win = ok if len(ok) else plate  # hidden: the plate's frames near the end
                     T_placed = placed_pose(poses, valid, labels, j, max(placed), int(proc.i_end), win, 0)
                     T_cand = T_placed if T_placed is not None else T_cand
                 if T_cand is None:
@@ -250,7 +250,8 @@ def procedure_chain(rep, fps: float, config=None) -> tuple:
     ``bench segmentation`` scores. Raises SegmentationError."""
     labels = [str(x) for x in rep.labels]
     motion_px, _, known = rep.motion()
-    seg = detect_procedures(motion_px, known, labels, fps, config, predicted=rep.carried)
+    # the in-hand prediction is where the motion is known but not measured (Representation.carried, not recomputed)
+    seg = detect_procedures(motion_px, known, labels, fps, config, predicted=known & ~rep.valid)
     return seg, resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
 
 

@@ -139,4 +139,3 @@ class Representation:
                        z["quality"] if "quality" in z else None, *carried)
         except (ValueError, OSError) as e:
             raise UserError(f"{path} is not a valid representation file ({e})") from e
-
