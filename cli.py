@@ -137,6 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from WEIGHTS.ckpt (written after every epoch)")
     p.add_argument("--init", type=Path, default=None,
                    help="fine-tune: start from these weights with a fresh optimiser and schedule")
+    p.add_argument("--zoom-prob", type=float, default=0.0,
+                   help="fraction of training crops that are zoomed windows around one box, for the detector's "
+                        "second, zoomed pass over the baseplate (default: 0)")
+    p.add_argument("--zoom-scale", default="1.6,2.4", help="zoom factor range LO,HI of those crops (default: 1.6,2.4)")
     _seed(p)
 
     p = sub.add_parser("demo", help="the main job: record → learn → execute on built-in defaults, one summary")
@@ -172,6 +176,16 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _range(text: str, flag: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{flag}: expected LO,HI (two numbers), got {text!r}") from None
+    if not 0 < lo <= hi:
+        raise UserError(f"{flag}: expected 0 < LO <= HI, got {text!r}")
+    return lo, hi
+
+
 def cmd_train_detector(args: argparse.Namespace) -> int:
     from pipeline.representation.detector.train import TrainConfig, parse_wxh, train
 
@@ -179,7 +193,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                       input_hw=parse_wxh(args.input_size, "--input-size"), crop_hw=parse_wxh(args.crop, "--crop"),
                       batch=args.batch, optimizer=args.optimizer, lr=args.lr, no_aug_epochs=args.no_aug_epochs,
                       val_images=args.val_images, threads=args.threads, resume=args.resume, init=args.init,
-                      seed=args.seed))
+                      seed=args.seed, zoom_prob=args.zoom_prob, zoom_scale=_range(args.zoom_scale, "--zoom-scale")))
     return 0
 
 

@@ -17,3 +17,21 @@ def test_execute_rows_show_no_rate_for_a_mode_not_run():
     assert headers[3] == "closed %" and headers[5] == "open %"
     assert table[0][2:6] == ["47/48", "97.9%", "0/0", "-"]
     assert table[-1][:6] == ["all", 8, "47/48", "97.9%", "0/0", "-"]
+
+
+def test_detector_rows_name_the_backend_and_the_plate_zoom():
+    from pipeline.bench.detector import rows as det_rows
+
+    per_class = {"baseplate": {"ap50": 1.0, "ap50_95": 0.9}, "shaft1": None}
+    r = {"per_class": per_class, "map50": 0.9, "map50_95": 0.8, "hand": "n/a", "model": "nano",
+         "input_size": [640, 480], "fps_threads": 2, "load_average_1min": 0.5, "fps_cpu": 40.0, "fps_cpu_1thread": 30.0,
+         "fps_cpu_omp_passive": 39.0, "fps_cpu_torch": 25.0, "backend": "onnxruntime", "plate_zoom": 2.0, "images": 3}
+    _, out = det_rows(r)
+    labels = [row[0] for row in out]
+    assert out[1][1:] == ["-", "-"]  # a class without a score shows none
+    assert any("onnxruntime + plate zoom 2x" in s for s in labels)
+    assert ["fps_cpu (PyTorch backend, 2 threads)", 25.0, ""] in out
+    old = {k: v for k, v in r.items() if k not in ("backend", "plate_zoom", "fps_cpu_torch")}  # a session-9 JSON
+    _, out = det_rows(old)
+    assert any("640x480, torch, 2 threads" in row[0] for row in out)
+    assert not any("PyTorch backend" in row[0] for row in out)

@@ -47,6 +47,7 @@ def test_bad_argument_is_one_line_and_exit_2():
 def test_user_errors_of_every_stage_are_one_line_without_traceback(tmp_path):
     cases = [
         ("train-detector", str(tmp_path), "--out", str(tmp_path / "w.pt")),  # a dataset folder without annotations
+        ("train-detector", str(tmp_path), "--out", str(tmp_path / "w.pt"), "--zoom-scale", "2"),  # not LO,HI
         ("replay", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")),
         ("learn", str(tmp_path / "nowhere"), "--out", str(tmp_path / "s")),
         ("execute", str(tmp_path), "--out", str(tmp_path / "e")),  # no skill.json there

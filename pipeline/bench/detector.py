@@ -16,6 +16,9 @@ same frames; ``fps_cpu_1thread`` the same with one thread. The machine's load av
 shared 2-core machine a 2-thread OpenMP team waits for its slower thread at every layer, so under load the 1-thread
 figure can be several times higher than the 2-thread one; ``fps_cpu_omp_passive`` repeats the 2-thread measurement in
 a fresh process with ``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP threads sleep instead of spinning).
+All of these use the detector's default backend (ONNX Runtime when installed, ``backend`` in the JSON) and, for
+weights trained for it, its zoomed second pass over the baseplate (``plate_zoom``); ``fps_cpu_torch`` is the same
+2-thread measurement with the PyTorch backend, for comparison.
 """
 
 from __future__ import annotations
@@ -133,14 +136,15 @@ def run(seed: int = 0) -> dict:
     load0 = os.getloadavg()[0]
     fps = {th: _fps(det, sel, th) for th in (FPS_THREADS, 1)}
     fps_passive = _fps_passive(sel_paths, FPS_THREADS)
+    fps_torch = _fps(Detector.load(weights, backend="torch"), sel, FPS_THREADS) if det.backend != "torch" else None
     torch.set_num_threads(n_threads)
     n_ign = sum(a["iscrowd"] for a in gt["annotations"])
     return {"map50": m["map50"], "map50_95": m["map50_95"], "per_class": m["per_class"],
             "hand": "not available (the recordings' gt has no hand boxes)", "images": len(images),
             "gt_boxes": len(gt["annotations"]) - n_ign, "ignored_boxes": n_ign, "fps_cpu": fps[FPS_THREADS],
             "fps_threads": FPS_THREADS, "fps_cpu_1thread": fps[1],
-            "fps_cpu_omp_passive": fps_passive, "load_average_1min": round(load0, 2),
-            "model": det.model_name,
+            "fps_cpu_omp_passive": fps_passive, "fps_cpu_torch": fps_torch, "load_average_1min": round(load0, 2),
+            "backend": det.backend, "plate_zoom": det.plate_zoom, "model": det.model_name,
             "input_size": [det.input_hw[1], det.input_hw[0]], "weights": str(weights),
             "nms": NMS_BACKEND, "demos": [{"seed": s, "layout": lay} for s, lay in DEMOS],
             "frame_stride": FRAME_STRIDE, "min_visible_px": MIN_VISIBLE_PX,
@@ -153,18 +157,23 @@ def rows(result: dict) -> tuple[list[str], list[list]]:
     out = [[c, fmt(v and v["ap50"]), fmt(v and v["ap50_95"])] for c, v in result["per_class"].items()]
     out.append(["all parts", fmt(result["map50"]), fmt(result["map50_95"])])
     out.append(["hand", result["hand"], ""])
-    size = f"{result['model']}, {result['input_size'][0]}x{result['input_size'][1]}"
+    size = f"{result['model']}, {result['input_size'][0]}x{result['input_size'][1]}, {result.get('backend', 'torch')}"
+    if result.get("plate_zoom"):
+        size += f" + plate zoom {result['plate_zoom']:g}x"
     out.append([f"fps_cpu ({size}, {result['fps_threads']} threads, load {result['load_average_1min']})",
                 result["fps_cpu"], ""])
     out.append([f"fps_cpu ({size}, 1 thread)", result["fps_cpu_1thread"], ""])
     out.append([f"fps_cpu ({size}, {result['fps_threads']} threads, OMP_WAIT_POLICY=PASSIVE)",
                 result["fps_cpu_omp_passive"], ""])
+    if result.get("fps_cpu_torch") is not None:
+        out.append([f"fps_cpu (PyTorch backend, {result['fps_threads']} threads)", result["fps_cpu_torch"], ""])
     out.append(["images", result["images"], ""])
     return headers, out
 
 
 if __name__ == "__main__":  # python -m pipeline.bench.detector THREADS FRAME... → fps of Detector.detect
-    from pipeline.representation.detector import Detector
+    from pipeline.representation.detector import DEFAULT_WEIGHTS, Detector
     from pipeline.representation.detector.dataset import read_image_rgb
 
-    print(_fps(Detector.load(), [read_image_rgb(Path(p)) for p in sys.argv[2:]], int(sys.argv[1])))
+    weights = Path(os.environ.get("DETECTOR_BENCH_WEIGHTS", DEFAULT_WEIGHTS))  # the bench's weights, not the default
+    print(_fps(Detector.load(weights), [read_image_rgb(Path(p)) for p in sys.argv[2:]], int(sys.argv[1])))

@@ -175,6 +175,58 @@ def test_fused_inference_matches_the_unfused_model(tmp_path):
     assert_allclose(out.numpy(), ref.numpy(), rtol=1e-3, atol=1e-2)
 
 
+def test_onnxruntime_backend_gives_the_torch_detections(tmp_path):
+    path = _random_weights(tmp_path)
+    ort_det, torch_det = Detector.load(path, backend="onnxruntime"), Detector.load(path, backend="torch")
+    assert (ort_det.backend, torch_det.backend) == ("onnxruntime", "torch")
+    img = np.random.default_rng(1).integers(0, 255, (150, 200, 3), dtype=np.uint8)
+    a, b = ort_det.detect(img, score_thr=0.0), torch_det.detect(img, score_thr=0.0)
+    assert len(a) == len(b) > 0 and [d.label for d in a[:20]] == [d.label for d in b[:20]]
+    assert_allclose(np.stack([d.box for d in a[:20]]), np.stack([d.box for d in b[:20]]), atol=1e-2)
+    # a second image size through the same (dynamic-shape) session, and another thread count
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        x = torch.rand(2, 3, 64, 96) * 255
+        assert_allclose(ort_det.forward(x).numpy(), torch_det.forward(x).numpy(), rtol=1e-3, atol=1e-2)
+    finally:
+        torch.set_num_threads(n)
+    with pytest.raises(ValueError, match="backend"):
+        Detector.load(path, backend="tensorrt")
+
+
+def _decoded(boxes_cxcywh_cls_score: list[tuple], n_anchors: int) -> torch.Tensor:
+    """A decoded output (1, A, 5 + C) with the given boxes at the first anchors and nothing elsewhere."""
+    out = torch.zeros(1, n_anchors, 5 + len(CLASSES))
+    out[0, :, 2:4] = 1.0
+    for k, (cx, cy, w, h, cls, score) in enumerate(boxes_cxcywh_cls_score):
+        out[0, k, :4] = torch.tensor([cx, cy, w, h])
+        out[0, k, 4] = 1.0
+        out[0, k, 5 + CLASSES.index(cls)] = score
+    return out
+
+
+def test_plate_zoom_pass_adds_parts_found_in_the_magnified_cut(tmp_path):
+    det = Detector.load(_random_weights(tmp_path, input_hw=(480, 640)), plate_zoom=2.0)
+    calls = []
+
+    def fake_forward(x):  # the full frame sees only the plate; the cut (zoomed 2x) sees a shaft and a cut-off gear
+        calls.append(tuple(x.shape[-2:]))
+        if len(calls) == 1:
+            return _decoded([(300, 220, 100, 80, "baseplate", 0.9)], 10)
+        return _decoded([(60, 50, 16, 36, "shaft1", 0.8), (1, 60, 30, 30, "gear0", 0.9)], 10)
+
+    det.forward = fake_forward
+    dets = det.detect(np.zeros((480, 640, 3), np.uint8))
+    # plate box 250..350 x 180..260, grown 25 %: cut x 225..375, y 160..280 → zoomed 300 x 240 → run at 320 x 256
+    assert calls == [(480, 640), (256, 320)]
+    assert [d.label for d in dets] == ["baseplate", "shaft1"]  # gear0 touches the cut's border: dropped
+    assert_allclose(dets[1].box, [225 + 52 / 2, 160 + 32 / 2, 225 + 68 / 2, 160 + 68 / 2], atol=1e-4)
+    calls.clear()
+    det.plate_zoom = 0.0  # weights not trained for it: one pass
+    assert [d.label for d in det.detect(np.zeros((480, 640, 3), np.uint8))] == ["baseplate"] and len(calls) == 1
+
+
 def test_weights_for_another_class_list_or_model_size_are_refused(tmp_path):
     path = _random_weights(tmp_path)
     blob = torch.load(path, weights_only=True)
@@ -239,6 +291,24 @@ def test_augmenter_keeps_boxes_inside_the_crop(tmp_path):
             assert img.shape == (64, 64, 3) and img.dtype == np.uint8 and boxes.shape[1] == 5
             assert (boxes[:, 1:] >= 0).all() and (boxes[:, [1, 3]] <= 64).all() and (boxes[:, [2, 4]] <= 64).all()
             assert (boxes[:, 3] > boxes[:, 1]).all() and (boxes[:, 4] > boxes[:, 2]).all()
+
+
+def test_zoomed_crops_magnify_a_part_and_keep_its_box_on_it():
+    img = np.full((96, 128, 3), 40, np.uint8)
+    img[40:50, 60:66] = 250  # one bright 6 x 10 "shaft" and its box
+    box = np.array([[CLASSES.index("shaft1"), 60, 40, 66, 50]], np.float32)
+    aug = Augmenter(lambda i: (img, box), 1, AugmentConfig(crop_hw=(64, 64), zoom_prob=1.0, zoom_scale=(2.0, 3.0),
+                                                           hsv_gain=(0, 0, 0), flip_prob=0.0))
+    rng = np.random.default_rng(0)
+    for strong in (True, False):
+        for _ in range(10):
+            crop, b = aug.sample(0, rng, strong)
+            assert crop.shape == (64, 64, 3) and len(b) == 1  # the window is centred near the part: it is in it
+            w, h = b[0, 3] - b[0, 1], b[0, 4] - b[0, 2]
+            if 0 < b[0, 1] and b[0, 3] < 64 and 0 < b[0, 2] and b[0, 4] < 64:  # not cut by the window
+                assert 12 - 1e-3 <= w <= 18 + 1e-3 and 20 - 1e-3 <= h <= 30 + 1e-3 and abs(h / w - 10 / 6) < 0.01
+                inside = crop[int(b[0, 2]) + 2:int(b[0, 4]) - 2, int(b[0, 1]) + 2:int(b[0, 3]) - 2]
+                assert inside.mean() > 200  # the box is on the magnified part
 
 
 def test_train_writes_weights_checkpoint_curves_and_resumes(tmp_path):

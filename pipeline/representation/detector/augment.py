@@ -12,7 +12,10 @@ costs a fraction of a full frame on a CPU while keeping the small parts at their
 - strong (Mosaic, YOLOX paper Sec. 2.1): the crop is split at a random point into four quadrants, each filled from
   a random window of a different image rescaled by a factor in ``scale``; then MixUp with probability
   ``mixup_prob`` (a second crop blended 50/50, boxes of both kept),
-- plain (the last epochs, "no-aug" in the paper): one window of one image at scale 1.
+- plain (the last epochs, "no-aug" in the paper): one window of one image at scale 1,
+- zoomed (with probability ``zoom_prob`` in either phase, instead of the above): one image rescaled by a factor in
+  ``zoom_scale`` (> 1) and a window centred near one of its boxes — what the detector's second pass over the
+  baseplate sees at inference (``infer.Detector``, ``plate_zoom``): the parts on the plate magnified.
 
 Both then get an HSV colour jitter and a horizontal flip with probability 0.5.
 """
@@ -25,7 +28,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.representation.detector.classes import CLASSES
+
 PAD_VALUE = 114
+HAND_CLASS = CLASSES.index("hand")
 MIN_BOX_PX = 2.0  # a box narrower or lower than this after cropping is dropped
 MIN_KEPT_FRACTION = 0.3  # ... and so is one with less than this fraction of its area left inside the crop
 
@@ -56,6 +62,8 @@ class AugmentConfig:
     mixup_prob: float = 0.3
     hsv_gain: tuple[float, float, float] = (0.015, 0.5, 0.35)  # hue, saturation, value (fractions)
     flip_prob: float = 0.5
+    zoom_prob: float = 0.0  # fraction of the crops that are zoomed windows around one box (see the module doc)
+    zoom_scale: tuple[float, float] = (1.6, 2.4)
 
 
 def hsv_jitter(img: np.ndarray, rng: np.random.Generator, gain: tuple[float, float, float]) -> np.ndarray:
@@ -136,9 +144,32 @@ class Augmenter:
             out.append(clip_boxes(b, x0, y0, x1, y1))
         return canvas, np.concatenate(out)
 
+    def _zoomed(self, i: int, rng: np.random.Generator):
+        img, boxes = self.load(i)
+        if len(boxes) == 0:
+            return self._plain(i, rng)
+        img, boxes = _rescale(img, boxes, float(rng.uniform(*self.cfg.zoom_scale)))
+        h, w = self.cfg.crop_hw
+        parts = np.flatnonzero(boxes[:, 0] != HAND_CLASS)  # centred on a part (the second pass looks at parts)
+        pick = parts if len(parts) else np.arange(len(boxes))
+        b = boxes[int(pick[rng.integers(0, len(pick))])]
+        cx = (b[1] + b[3]) / 2 + rng.uniform(-0.35, 0.35) * w
+        cy = (b[2] + b[4]) / 2 + rng.uniform(-0.35, 0.35) * h
+        ox = int(np.clip(cx - w / 2, 0, max(img.shape[1] - w, 0)))
+        oy = int(np.clip(cy - h / 2, 0, max(img.shape[0] - h, 0)))
+        win = np.full((h, w, 3), PAD_VALUE, np.uint8)
+        part = img[oy:oy + h, ox:ox + w]
+        win[:part.shape[0], :part.shape[1]] = part
+        out = boxes.copy()
+        out[:, [1, 3]] -= ox
+        out[:, [2, 4]] -= oy
+        return win, clip_boxes(out, 0, 0, w, h)
+
     def sample(self, i: int, rng: np.random.Generator, strong: bool) -> tuple[np.ndarray, np.ndarray]:
         """One training crop (h, w, 3) uint8 RGB and its boxes (n, 5) float32 [cls, x1, y1, x2, y2]."""
-        if strong:
+        if self.cfg.zoom_prob > 0 and rng.random() < self.cfg.zoom_prob:
+            img, boxes = self._zoomed(i, rng)
+        elif strong:
             img, boxes = self._mosaic(i, rng)
             if rng.random() < self.cfg.mixup_prob:
                 img2, boxes2 = self._plain(int(rng.integers(0, self.n)), rng, float(rng.uniform(*self.cfg.scale)))

@@ -1,4 +1,4 @@
-"""Inference: letterbox → fused YOLOX (channels-last, inference mode) → score filter → class-aware NMS.
+"""Inference: letterbox → fused YOLOX → score filter → class-aware NMS (→ optional zoomed pass over the baseplate).
 
     >>> det = Detector.load()                           # assets/models/yolox_nano.pt
     >>> for d in det.detect(rgb_uint8_hxwx3, score_thr=0.3):
@@ -7,10 +7,24 @@
 A detection's score is objectness × class probability of the best class of its anchor point (YOLOX). NMS is
 per class, so a gear standing on the baseplate is not suppressed by it; torchvision's ``batched_nms`` is used if
 torchvision is installed, else OpenCV's ``cv2.dnn.NMSBoxesBatched`` (both exact, same result).
+
+Backend: the network runs in ONNX Runtime when it is installed (the fused PyTorch model exported in memory at load
+time, dynamic batch and image size; same outputs as PyTorch to ~3e-4 px, about 1.7x the frame rate on this CPU),
+else in PyTorch (channels-last, inference mode). ``DETECTOR_BACKEND=torch`` forces PyTorch. ONNX Runtime's
+intra-op threads follow ``torch.get_num_threads()`` (one session per thread count), so callers set threads once.
+
+Plate zoom (weights trained with zoomed crops, ``train --zoom-prob``): the mounted shaft stubs are 7×9 to 8×18 px,
+at the limit of the stride-8 head. After the full frame, the baseplate's box (grown by ``PLATE_MARGIN``) is cut
+out, magnified ``plate_zoom`` times and run again at its own size (a multiple of 32, no letterbox upscaling); its
+part detections, mapped back, join the full frame's before one class-aware NMS. Boxes touching the cut's border are
+dropped (a part cut by it). It costs about 0.4 of a frame (the plate covers ~1/20 of the image).
 """
 
 from __future__ import annotations
 
+import io
+import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,9 +32,9 @@ import cv2
 import numpy as np
 import torch
 
-from pipeline.representation.detector.augment import letterbox
+from pipeline.representation.detector.augment import PAD_VALUE, letterbox
 from pipeline.representation.detector.classes import CLASSES, DEFAULT_WEIGHTS
-from pipeline.representation.detector.model import YOLOX
+from pipeline.representation.detector.model import STRIDES, YOLOX, decode, flatten_levels, make_grid
 from pipeline.representation.detector.weights import load_weights
 
 try:
@@ -31,8 +45,17 @@ except ImportError:
     _tv_batched_nms = None
     NMS_BACKEND = "opencv"
 
+try:
+    import onnx  # noqa: F401  (torch.onnx.export needs it)
+    import onnxruntime as _ort
+except ImportError:
+    _ort = None
+
 PRE_NMS_TOP_K = 1000
 MAX_DETECTIONS = 100
+PLATE_MARGIN = 0.25  # the zoomed pass's cut: the baseplate's box grown by this fraction of its size on each side
+PLATE_MIN_SCORE = 0.3  # ... of a baseplate detected at least this surely
+EDGE_PX = 2.0  # a zoomed-pass box within this many (zoomed) pixels of the cut's border is a cut-off part: dropped
 
 
 @dataclass
@@ -84,20 +107,92 @@ def _check_image(img: np.ndarray) -> None:
                          f"{getattr(img, 'shape', '')}")
 
 
+class _RawNet(torch.nn.Module):
+    """The exported graph: images → raw outputs of all levels, flattened (B, A, 5 + C); decoding stays outside so
+    the graph has no shape-dependent constants (any H, W multiple of 32)."""
+
+    def __init__(self, model: YOLOX):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return flatten_levels(self.model.forward_raw(x))
+
+
+def _onnx_bytes(model: YOLOX, hw: tuple[int, int]) -> bytes:
+    buf = io.BytesIO()
+    with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_RawNet(model), torch.zeros(1, 3, *hw), buf, input_names=["images"], output_names=["raw"],
+                          dynamic_axes={"images": {0: "b", 2: "h", 3: "w"}, "raw": {0: "b", 1: "a"}},
+                          opset_version=17, dynamo=False)
+    return buf.getvalue()
+
+
+def _backend(requested: str | None) -> str:
+    b = (requested or os.environ.get("DETECTOR_BACKEND") or ("onnxruntime" if _ort is not None else "torch")).lower()
+    if b not in ("onnxruntime", "torch"):
+        raise ValueError(f"unknown detector backend {b!r}; valid: onnxruntime, torch")
+    if b == "onnxruntime" and _ort is None:
+        raise ValueError("detector backend onnxruntime requested but onnxruntime or onnx is not installed")
+    return b
+
+
+def plate_zoom_of(meta: dict) -> float:
+    """The zoomed pass's magnification for weights trained with zoomed crops (middle of their zoom range), else 0."""
+    if float(meta.get("zoom_prob") or 0) <= 0:
+        return 0.0
+    lo, hi = meta.get("zoom_scale", (2.0, 2.0))
+    return (float(lo) + float(hi)) / 2
+
+
 class Detector:
     """YOLOX detector of the seven parts and the hand (``CLASSES``)."""
 
-    def __init__(self, model: YOLOX, input_hw: tuple[int, int], model_name: str = "nano", meta: dict | None = None):
+    def __init__(self, model: YOLOX, input_hw: tuple[int, int], model_name: str = "nano", meta: dict | None = None,
+                 backend: str | None = None, plate_zoom: float | None = None):
         self.model = model.eval().fuse().to(memory_format=torch.channels_last)
         self.input_hw = tuple(input_hw)
         self.model_name = model_name
         self.meta = meta or {}
         self.classes = CLASSES
+        self.backend = _backend(backend)
+        self.plate_zoom = plate_zoom_of(self.meta) if plate_zoom is None else float(plate_zoom)
+        self._onnx = _onnx_bytes(self.model, self.input_hw) if self.backend == "onnxruntime" else None
+        self._sessions: dict[int, object] = {}
+        self._grids: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def _session(self):
+        threads = torch.get_num_threads()
+        if threads not in self._sessions:
+            so = _ort.SessionOptions()
+            so.intra_op_num_threads = threads
+            so.inter_op_num_threads = 1
+            so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # a shared CPU: idle threads sleep
+            self._sessions[threads] = _ort.InferenceSession(self._onnx, so, providers=["CPUExecutionProvider"])
+        return self._sessions[threads]
+
+    def _grid(self, hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        if hw not in self._grids:
+            self._grids[hw] = make_grid([(hw[0] // s, hw[1] // s) for s in STRIDES])
+        return self._grids[hw]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Letterboxed batch (B, 3, H, W) float 0..255 → decoded (B, A, 4 + 1 + C), as ``YOLOX.forward``."""
+        if self.backend == "torch":
+            with torch.inference_mode():
+                return self.model(x.contiguous(memory_format=torch.channels_last))
+        raw = torch.from_numpy(self._session().run(None, {"images": x.contiguous().numpy()})[0])
+        y = decode(raw, *self._grid(tuple(x.shape[-2:])))
+        return torch.cat([y[..., :4], y[..., 4:].sigmoid()], -1)
 
     @classmethod
-    def load(cls, path: Path = DEFAULT_WEIGHTS, expect_model: str | None = None) -> Detector:
+    def load(cls, path: Path = DEFAULT_WEIGHTS, expect_model: str | None = None, backend: str | None = None,
+             plate_zoom: float | None = None) -> Detector:
+        """Weights written by ``train-detector``; ``backend`` and ``plate_zoom`` as in the module doc (None: the
+        default backend, and the zoom the weights were trained for)."""
         model, info = load_weights(Path(path), expect_model)
-        return cls(model, info["input_hw"], info["model"], info["meta"])
+        return cls(model, info["input_hw"], info["model"], info["meta"], backend, plate_zoom)
 
     def preprocess(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[float]]:
         batch, ratios = [], []
@@ -106,17 +201,45 @@ class Detector:
             lb, r = letterbox(img, self.input_hw)
             batch.append(lb)
             ratios.append(r)
-        x = torch.from_numpy(np.stack(batch)).permute(0, 3, 1, 2).float()
-        return x.contiguous(memory_format=torch.channels_last), ratios
+        return torch.from_numpy(np.stack(batch)).permute(0, 3, 1, 2).float(), ratios
 
     def detect_batch(self, images: list[np.ndarray], score_thr: float = 0.3,
                      nms_iou: float = 0.45) -> list[list[Detection]]:
         if len(images) == 0:
             return []
         x, ratios = self.preprocess(images)
-        with torch.inference_mode():
-            out = self.model(x)
-        return postprocess(out, ratios, [img.shape[:2] for img in images], score_thr, nms_iou)
+        out = postprocess(self.forward(x), ratios, [img.shape[:2] for img in images], score_thr, nms_iou)
+        if self.plate_zoom > 1:
+            out = [self._with_plate_pass(img, dets, score_thr, nms_iou) for img, dets in zip(images, out)]
+        return out
+
+    def _with_plate_pass(self, img: np.ndarray, dets: list[Detection], score_thr: float,
+                         nms_iou: float) -> list[Detection]:
+        """``dets`` of the full frame plus the parts found in the zoomed cut around the baseplate (module doc)."""
+        plates = [d for d in dets if d.label == "baseplate" and d.score >= PLATE_MIN_SCORE]
+        if not plates:
+            return dets
+        b = plates[0].box
+        m = PLATE_MARGIN * (b[2:] - b[:2])
+        x0, y0 = np.maximum(np.floor(b[:2] - m), 0).astype(int)
+        x1, y1 = np.minimum(np.ceil(b[2:] + m), [img.shape[1], img.shape[0]]).astype(int)
+        z = self.plate_zoom
+        cut = cv2.resize(img[y0:y1, x0:x1], None, fx=z, fy=z, interpolation=cv2.INTER_LINEAR)
+        hw = (-(-cut.shape[0] // 32) * 32, -(-cut.shape[1] // 32) * 32)
+        canvas = np.full((*hw, 3), PAD_VALUE, np.uint8)
+        canvas[:cut.shape[0], :cut.shape[1]] = cut
+        x = torch.from_numpy(canvas[None]).permute(0, 3, 1, 2).float()
+        zd = postprocess(self.forward(x), [1.0], [cut.shape[:2]], score_thr, nms_iou)[0]
+        ch, cw = cut.shape[:2]
+        inner = [Detection(d.label, d.score, d.box / z + np.array([x0, y0, x0, y0], np.float64)) for d in zd
+                 if d.label not in ("baseplate", "hand") and d.box[0] > EDGE_PX and d.box[1] > EDGE_PX
+                 and d.box[2] < cw - EDGE_PX and d.box[3] < ch - EDGE_PX]
+        if not inner:
+            return dets
+        both = dets + inner
+        keep = nms(np.array([d.box for d in both]), np.array([d.score for d in both]),
+                   np.array([CLASSES.index(d.label) for d in both]), nms_iou)[:MAX_DETECTIONS]
+        return [both[i] for i in keep]
 
     def detect(self, image: np.ndarray, score_thr: float = 0.3, nms_iou: float = 0.45) -> list[Detection]:
         """Detections in one RGB uint8 image (H, W, 3), highest score first."""

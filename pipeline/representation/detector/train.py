@@ -60,6 +60,8 @@ class TrainConfig:
     no_aug_epochs: int | None = None  # None: 15 % of the epochs (at least 1): no Mosaic/MixUp, + L1 loss
     min_lr_ratio: float = 0.05
     mixup_prob: float = 0.3
+    zoom_prob: float = 0.0  # zoomed crops around a box (augment.py): trains the inference's second, zoomed pass
+    zoom_scale: tuple[float, float] = (1.6, 2.4)
     val: Path | None = None
     val_images: int = 200  # at most this many (evenly spaced) val images per epoch
     seed: int = 0
@@ -214,7 +216,8 @@ def train(cfg: TrainConfig) -> dict:
     cv2.setNumThreads(1)
     ds = CocoDataset(cfg.dataset, cfg.input_hw)
     validator = Validator(cfg.val, cfg.input_hw, cfg.val_images) if cfg.val is not None else None
-    aug = Augmenter(ds.load_letterboxed, len(ds), AugmentConfig(crop_hw=cfg.crop_hw, mixup_prob=cfg.mixup_prob))
+    aug = Augmenter(ds.load_letterboxed, len(ds), AugmentConfig(crop_hw=cfg.crop_hw, mixup_prob=cfg.mixup_prob,
+                                                                    zoom_prob=cfg.zoom_prob, zoom_scale=cfg.zoom_scale))
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model, len(CLASSES))
@@ -300,6 +303,7 @@ def train(cfg: TrainConfig) -> dict:
             "boxes_per_class": dict(zip(CLASSES, counts.tolist())),
             "epochs": cfg.epochs, "seed": cfg.seed, "crop_hw": list(cfg.crop_hw), "batch": cfg.batch,
             "optimizer": cfg.optimizer, "lr": cfg.lr, "train_s": round(train_s, 1), "threads": cfg.threads,
+            "zoom_prob": cfg.zoom_prob, "zoom_scale": list(cfg.zoom_scale),
             "val": str(cfg.val) if cfg.val else None, "val_map50": last.get("val_map50"),
             "val_map50_95": last.get("val_map50_95"), "params": count_params(model)}
     save_weights(cfg.out, ema.module, cfg.model, cfg.input_hw, meta)
