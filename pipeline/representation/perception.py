@@ -169,8 +169,9 @@ class Perception:
         return self.carry.predicted if self.carry is not None else {}
 
     def _try_init(self, frame: Frame, p: str, box: np.ndarray, margin: float | None = None) -> None:
-        """Re-initialise ``p`` from ``box``; with ``margin`` keep the result only if its quality beats the
-        current one by that much, else keep it if it is valid or better than the current state."""
+        """Re-initialise ``p`` from ``box``; with ``margin`` (a refresh of a valid track) keep the result only if it
+        is valid and its quality beats the current one by that much, else keep it if it is valid or better than
+        the current state."""
         t = self.trackers[p]
         before = (t.T, copy.deepcopy(t.hist), t.quality, t.visible, t.valid, t.lost_frames, t.T_prev)
         first = t.T is None
@@ -179,7 +180,13 @@ class Perception:
             rots = (*rots, t.T[:3, :3].copy())
         if not t.init_from_box(frame, box, self.up_cam, rots):
             return
-        better = t.quality > before[2] + margin if margin is not None else (first or t.valid or t.quality > before[2])
+        if margin is not None:
+            # a refresh replaces a valid track only with a valid fit: a box of a mostly covered part (a shaft
+            # stub under the gear on it, which the zoomed detector finds) re-initialised 10 mm off along its
+            # hidden axis, too little in view to be valid, at a higher score (seed 201, shaft1)
+            better = t.valid and t.quality > before[2] + margin
+        else:
+            better = first or t.valid or t.quality > before[2]
         if better:
             self.reinits[p] += 0 if first else 1
             self.init_events.append((self.clock, p))

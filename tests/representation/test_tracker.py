@@ -183,6 +183,30 @@ def test_the_motion_model_extrapolates_only_well_seen_fits(gear_scene):
     assert trk.valid and trk.visible < trk.cfg.velocity_min_visible and trk.T_prev is None
 
 
+def test_a_refresh_replaces_a_valid_track_only_with_a_valid_better_fit(gear_scene):
+    s = gear_scene
+    trk, rgb, depth, box, _ = _tracked_at_rest(s, table_pose(0.5, 0.0, 0.2))
+    per = Perception(s.camera, detect=lambda rgb: [], parts=["gear1"])
+    per.trackers["gear1"] = trk
+    T_held, frame = trk.T.copy(), Frame.make(rgb, depth, s.camera.K)
+    trk.quality = 0.85  # a mediocre valid track: what a refresh re-initialises from a box
+
+    def fit(valid):
+        def init_from_box(frame, box, up, rots=()):  # a fit 10 mm off along the axis that scores higher
+            trk.T = T_held.copy()
+            trk.T[:3, 3] += 0.01 * trk.T[:3, 2]
+            trk.quality, trk.valid, trk.visible = 0.95, valid, 0.6 if valid else 0.25
+            return True
+        return init_from_box
+
+    trk.init_from_box = fit(valid=False)  # too little in view to be valid (a shaft stub under its gear)
+    per._try_init(frame, "gear1", box, margin=0.03)
+    assert np.allclose(trk.T, T_held) and trk.valid and trk.quality == 0.85 and per.reinits["gear1"] == 0
+    trk.init_from_box = fit(valid=True)
+    per._try_init(frame, "gear1", box, margin=0.03)
+    assert not np.allclose(trk.T, T_held) and trk.quality == 0.95 and per.reinits["gear1"] == 1
+
+
 @pytest.mark.parametrize("part, yaw_deg", [("gear0", 37.0), ("baseplate", 128.0)])
 def test_observe_recovers_the_yaw_of_a_part_on_the_table(part, yaw_deg):
     s = Scene(part, seed=1, renderer="tiny")  # a second EGL client next to gear_scene's would go stale

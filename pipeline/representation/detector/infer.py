@@ -53,7 +53,7 @@ except ImportError:
 
 PRE_NMS_TOP_K = 1000
 MAX_DETECTIONS = 100
-PLATE_MARGIN = 0.25  # the zoomed pass's cut: the baseplate's box grown by this fraction of its size on each side
+PLATE_MARGIN = 0.15  # the zoomed pass's cut: the baseplate's box grown by this fraction of its size on each side
 PLATE_MIN_SCORE = 0.3  # ... of a baseplate detected at least this surely
 EDGE_PX = 2.0  # a zoomed-pass box within this many (zoomed) pixels of the cut's border is a cut-off part: dropped
 
@@ -168,7 +168,8 @@ class Detector:
             so = _ort.SessionOptions()
             so.intra_op_num_threads = threads
             so.inter_op_num_threads = 1
-            so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # a shared CPU: idle threads sleep
+            # idle workers sleep instead of spinning: a shared CPU (the tracker runs next), and no slower (measured)
+            so.add_session_config_entry("session.intra_op.allow_spinning", "0")
             self._sessions[threads] = _ort.InferenceSession(self._onnx, so, providers=["CPUExecutionProvider"])
         return self._sessions[threads]
 
@@ -182,7 +183,8 @@ class Detector:
         if self.backend == "torch":
             with torch.inference_mode():
                 return self.model(x.contiguous(memory_format=torch.channels_last))
-        raw = torch.from_numpy(self._session().run(None, {"images": x.contiguous().numpy()})[0])
+        xn = x.numpy() if x.is_contiguous() else np.ascontiguousarray(x.numpy())
+        raw = torch.from_numpy(self._session().run(None, {"images": xn})[0])
         y = decode(raw, *self._grid(tuple(x.shape[-2:])))
         return torch.cat([y[..., :4], y[..., 4:].sigmoid()], -1)
 
@@ -201,7 +203,7 @@ class Detector:
             lb, r = letterbox(img, self.input_hw)
             batch.append(lb)
             ratios.append(r)
-        return torch.from_numpy(np.stack(batch)).permute(0, 3, 1, 2).float(), ratios
+        return torch.from_numpy(np.ascontiguousarray(np.stack(batch).transpose(0, 3, 1, 2), np.float32)), ratios
 
     def detect_batch(self, images: list[np.ndarray], score_thr: float = 0.3,
                      nms_iou: float = 0.45) -> list[list[Detection]]:
@@ -228,7 +230,7 @@ class Detector:
         hw = (-(-cut.shape[0] // 32) * 32, -(-cut.shape[1] // 32) * 32)
         canvas = np.full((*hw, 3), PAD_VALUE, np.uint8)
         canvas[:cut.shape[0], :cut.shape[1]] = cut
-        x = torch.from_numpy(canvas[None]).permute(0, 3, 1, 2).float()
+        x = torch.from_numpy(np.ascontiguousarray(canvas[None].transpose(0, 3, 1, 2), np.float32))
         zd = postprocess(self.forward(x), [1.0], [cut.shape[:2]], score_thr, nms_iou)[0]
         ch, cw = cut.shape[:2]
         inner = [Detection(d.label, d.score, d.box / z + np.array([x0, y0, x0, y0], np.float64)) for d in zd
