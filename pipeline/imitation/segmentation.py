@@ -388,6 +388,13 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
             d = float(np.linalg.norm(rest - pos[b - 1]))
             k_out = _onset_frames(d, speed[b - 1], fps, l1 - b)
             if k_out and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+                if l1 - b <= cfg.max_hidden_motion_s * fps:
+                    # re-found at rest far from where it was lost: the hand moved it while hiding it, and let go
+                    # no later than hand_clearance_s before it is seen again (the bound _trim uses too). τ = 2d/v
+                    # alone rests on the speed in the last frame before the loss, an SG derivative at a loss's
+                    # edge (seed 806: shaft1 pushed into its hole under the hand, hidden 3.5 s; 1 px more at the
+                    # edge gave τ = 12 instead of 89 frames, and its procedure ended 76 frames early)
+                    k_out = max(k_out, l1 - int(round(cfg.hand_clearance_s * fps)) - b)
                 p_end, hidden_s = rest, hidden_s + k_out / fps
         disp = np.linalg.norm(p_end - p_start)
         moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump

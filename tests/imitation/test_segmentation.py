@@ -509,3 +509,21 @@ def test_glimpses_of_a_part_moved_under_the_hand_do_not_split_its_hidden_motion(
     assert [q.target for q in procs] == [g[2] for g in demo.gt]
     p = procs[1]
     assert abs(p.i_start - a) <= 3 and abs(p.i_end - (l1 - int(round(cfg.hand_clearance_s * FPS)))) <= 1
+
+
+def test_a_part_lost_mid_motion_and_re_found_far_away_at_rest_moved_until_the_hands_clearance():
+    """seed 806: shaft1 carried down, lost 3.5 s before it is seen again seated in its hole: τ = 2 d / v from the
+    speed at the loss's edge ended its procedure 76 frames early. Re-found at rest far away, it was moved by the hand
+    until hand_clearance_s before it is seen again."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[3]
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    lost_at = (a + b) // 2  # mid-transport, still fast and far from its rest
+    valid[lost_at : b + 16, j] = False
+    pixels = demo.pixels.copy()
+    pixels[~valid] = np.nan
+    assert np.linalg.norm(demo.pixels[b + 16, j] - demo.pixels[lost_at - 1, j]) > 30
+    cfg = KineticEnergyConfig()
+    p = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures[3]
+    assert p.target == tgt and p.i_end == b + 16 - int(round(cfg.hand_clearance_s * FPS))

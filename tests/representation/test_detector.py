@@ -218,10 +218,10 @@ def test_plate_zoom_pass_adds_parts_found_in_the_magnified_cut(tmp_path):
 
     det.forward = fake_forward
     dets = det.detect(np.zeros((480, 640, 3), np.uint8))
-    # plate box 250..350 x 180..260, grown 25 %: cut x 225..375, y 160..280 → zoomed 300 x 240 → run at 320 x 256
-    assert calls == [(480, 640), (256, 320)]
+    # plate box 250..350 x 180..260, grown 15 %: cut x 235..365, y 168..272 → zoomed 260 x 208 → run at 288 x 224
+    assert calls == [(480, 640), (224, 288)]
     assert [d.label for d in dets] == ["baseplate", "shaft1"]  # gear0 touches the cut's border: dropped
-    assert_allclose(dets[1].box, [225 + 52 / 2, 160 + 32 / 2, 225 + 68 / 2, 160 + 68 / 2], atol=1e-4)
+    assert_allclose(dets[1].box, [235 + 52 / 2, 168 + 32 / 2, 235 + 68 / 2, 168 + 68 / 2], atol=1e-4)
     calls.clear()
     det.plate_zoom = 0.0  # weights not trained for it: one pass
     assert [d.label for d in det.detect(np.zeros((480, 640, 3), np.uint8))] == ["baseplate"] and len(calls) == 1
