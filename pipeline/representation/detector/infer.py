@@ -17,8 +17,7 @@ Plate zoom (weights trained with zoomed crops, ``train --zoom-prob``): the mount
 at the limit of the stride-8 head. After the full frame, the baseplate's box (grown by ``PLATE_MARGIN``) is cut
 out, magnified ``plate_zoom`` times and run again at its own size (a multiple of 32, no letterbox upscaling); its
 part detections, mapped back, join the full frame's before one class-aware NMS. Boxes touching the cut's border are
-dropped (a part cut by it). It costs about a third of a frame (the plate covers ~1/20 of the image): 40 fps
-for one pass, 32 for both on this CPU (bench detector, v4).
+dropped (a part cut by it). It costs about 0.4 of a frame (the plate covers ~1/20 of the image).
 """
 
 from __future__ import annotations
