@@ -200,6 +200,12 @@ class Segmentation:
         return np.arange(len(self.energy_total)) / self.fps
 
 
+def _clearance_frames(cfg: KineticEnergyConfig, fps: float) -> int:
+    """Frames from the release to the part seen again as the hand withdraws (``hand_clearance_s``): the latest a
+    motion hidden by the hand can have ended before the part is re-found (_motion_mask, _hidden_moves, _trim)."""
+    return int(round(cfg.hand_clearance_s * fps))
+
+
 def _odd_frames(seconds: float, fps: float, minimum: int) -> int:
     w = max(minimum, int(round(seconds * fps)))
     return w if w % 2 else w + 1
@@ -394,7 +400,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
                     # alone rests on the speed in the last frame before the loss, an SG derivative at a loss's
                     # edge (seed 806: shaft1 pushed into its hole under the hand, hidden 3.5 s; 1 px more at the
                     # edge gave τ = 12 instead of 89 frames, and its procedure ended 76 frames early)
-                    k_out = max(k_out, l1 - int(round(cfg.hand_clearance_s * fps)) - b)
+                    k_out = max(k_out, l1 - _clearance_frames(cfg, fps) - b)
                 p_end, hidden_s = rest, hidden_s + k_out / fps
         disp = np.linalg.norm(p_end - p_start)
         moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
@@ -442,7 +448,7 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
     them (seed 703: gear0 lowered 22 px onto its seat under the hand, seen for 8 and 3 frames on the way down,
     so no single loss moved it 15 px, and its procedure ended 67 frames early)."""
     known, pos, s = f.known[:, j], f.position[:, j], int(round(cfg.settle_s * fps))
-    clear = int(round(cfg.hand_clearance_s * fps))
+    clear = _clearance_frames(cfg, fps)
     lost = ~known
     for a, b in _runs(known):
         if a > 0 and b < len(known) and b - a < cfg.t_hat_s * fps:
@@ -501,7 +507,7 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
         # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
         # re-found 13 frames after the release; seed 302: gear3 hidden for 3 s, re-found 12 frames after)
         l1 = a + ends[-1][1]
-        clear = l1 - int(round(cfg.hand_clearance_s * fps))
+        clear = l1 - _clearance_frames(cfg, fps)
         if predicted is not None and predicted[l0:l1, tgt].any():  # followed in the hand: no kinematic estimate
             b = max(l0, clear)
         else:
