@@ -378,9 +378,10 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     s = int(round(cfg.settle_s * fps))
     fill = np.zeros(len(above))
     known, pos, speed = f.known[:, j], f.position[:, j], np.linalg.norm(f.velocity[:, j], axis=1)
-    last_end = None  # end of the last kept run
+    last_end, last_left = None, np.full(2, np.nan)  # end of the last kept run, where it left the part
     for a, b in _runs(above):
         p_start, p_end = _position_near(pos, a, s, False), _position_near(pos, b, s, True)
+        p_left = p_end  # where the run leaves the part: where it is re-found at rest if it was lost moving
         k_in = k_out = 0  # frames of motion inferred inside the loss before / after the run
         hidden_s = 0.0  # … where the part moved far while hidden: evidence of motion (HIDDEN_MOVE_FACTOR)
         if cfg.infer_in_losses and (l0 := _loss_before(known, a)) < a:  # seen first already moving
@@ -393,6 +394,8 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
             rest = _rest_position(pos, l1, l1 + s)
             d = float(np.linalg.norm(rest - pos[b - 1]))
             k_out = _onset_frames(d, speed[b - 1], fps, l1 - b)
+            if k_out:
+                p_left = rest
             if k_out and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
                 if l1 - b <= cfg.max_hidden_motion_s * fps:
                     # re-found at rest far from where it was lost: the hand moved it while hiding it, and let go
@@ -410,11 +413,16 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         ok = seen_s >= cfg.t_hat_s and moved
         # shorter than t̂ but far (CONTINUATION_FACTOR) soon after a motion of the same part: the same procedure going
         # on after a pause — t̂ bounds procedures, not their pieces (seed 309: shaft1 paused 1.5 s above its hole,
-        # then pushed in 18 px in 0.5 s, mostly under the hand; seen moving 0.37 s)
-        if not ok and disp >= CONTINUATION_FACTOR * cfg.min_displacement_px and last_end is not None:
-            ok = a - last_end <= cfg.continuation_gap_s * fps
+        # then pushed in 18 px in 0.5 s, mostly under the hand; seen moving 0.37 s). Far from where that motion
+        # left it, not only from where this run began: a slow push under the hand is seen as steps, a held track
+        # and a jump (seed 909: shaft2 pushed 11 px into its hole in four runs of 3-9 px), and a run lost while
+        # moving leaves the part where it is re-found (seed 909: gear1 seen lowered 9 px onto shaft1, then
+        # hidden by the hand, re-found 9 px lower still)
+        if not ok and last_end is not None and a - last_end <= cfg.continuation_gap_s * fps:
+            far = CONTINUATION_FACTOR * cfg.min_displacement_px
+            ok = bool(disp >= far or np.linalg.norm(p_left - last_left) >= far)
         if ok:
-            last_end = b
+            last_end, last_left = b, p_left
         (keep if ok else reject)[a:b] = True
         if not (ok and cfg.infer_in_losses):
             continue
@@ -514,9 +522,13 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
             b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
                     clear)
     else:
+        # … after the last frame it was farther than that: a pause on the way is no arrival (seed 909: gear0 held
+        # 0.5 s 10 px above its seat before the last descent; the procedure ended at that pause, 55 frames early)
         rest = known & (e <= f.noise_floor[tgt]) & (off_end <= relock)
-        if len(near := np.flatnonzero(rest[mid:b])):
-            b = mid + int(near[0])
+        away = np.flatnonzero(off_end[mid:b] > relock)  # (NaN, unseen: no evidence either way)
+        lo = mid + (int(away[-1]) + 1 if len(away) else 0)
+        if len(near := np.flatnonzero(rest[lo:b])):
+            b = lo + int(near[0])
     if losses and (l1 := a + losses[0][1]) < b and losses[0][0] > 0 and np.all(off_start[a : a + losses[0][0]] <= r):
         l0 = a + losses[0][0]
         a = l1 - _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps, l1 - l0)

@@ -527,3 +527,62 @@ def test_a_part_lost_mid_motion_and_re_found_far_away_at_rest_moved_until_the_ha
     cfg = KineticEnergyConfig()
     p = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures[3]
     assert p.target == tgt and p.i_end == b + 16 - int(round(cfg.hand_clearance_s * FPS))
+
+
+def _shaft1_with_long_rest():
+    order = [(*o[:4], 3.0) if o[0] == "shaft1" else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[1]
+    return demo, a, b, LABELS.index(tgt)
+
+
+def test_a_push_seen_as_short_steps_continues_the_procedure_as_a_whole():
+    """seed 909: shaft2 pushed 11 px into its hole under the hand, its track held still and then jumping: four runs
+    of 3-9 px, none far enough alone to continue the procedure. Far from where its kept motion left it, they do; steps
+    that go back and forth (the same distance, no net push) do not."""
+    demo, a, b, j = _shaft1_with_long_rest()
+
+    def with_steps(signs):
+        pixels, t, ends = demo.pixels.copy(), b + 20, []
+        for sgn in signs:  # 4-frame step of 6 px, then held for 10 frames (> the 0.1 s pause: separate runs)
+            step = sgn * 6.0 * min_jerk(4)[:, None] * np.array([0.0, 1.0])
+            pixels[t : t + 4, j] += step
+            pixels[t + 4 :, j] += step[-1]
+            ends.append(t + 4)
+            t += 14
+        procs = [q for q in detect_procedures(pixels, demo.valid, LABELS, FPS).procedures if q.target == LABELS[j]]
+        return procs, ends
+
+    p, ends = with_steps([1, 1, 1, 1])
+    # kept from the second step on (12 px from the procedure's end); the last step, within a tracker re-lock
+    # (10 px) of the final rest after a held track, is what a re-lock looks like: the procedure ends at the third
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - ends[2]) <= 3
+    p, _ = with_steps([1, -1, 1, -1])
+    assert len(p) == 1 and abs(p[0].i_end - b) <= 3
+
+
+def test_a_short_motion_lost_while_moving_continues_the_procedure_to_where_the_part_is_re_found():
+    """seed 909: gear1 seen lowered 9 px onto shaft1 after a pause above it, then hidden by the hand and re-found
+    9 px lower still: 18 px from where its kept motion left it, so the procedure goes on into the loss."""
+    demo, a, b, j = _shaft1_with_long_rest()
+    pixels, valid = demo.pixels.copy(), demo.valid.copy()
+    p0, l1 = b + 30, b + 70  # 1 s above the hole; a 9 px descent seen for 10 frames, then lost until b + 70
+    pixels[p0 : p0 + 10, j] += np.linspace(0.0, 9.0, 10)[:, None] * np.array([0.0, 1.0])
+    pixels[p0 + 10 :, j] += np.array([0.0, 18.0])
+    valid[p0 + 10 : l1, j] = False
+    pixels[l1 : l1 + 8, j] = pixels[l1 + 8, j]  # at rest: no energy to bridge the run over the loss
+    pixels[~valid] = np.nan
+    p = [q for q in detect_procedures(pixels, valid, LABELS, FPS).procedures if q.target == LABELS[j]]
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and p0 + 10 < p[0].i_end < l1
+
+
+def test_a_pause_on_the_way_is_not_the_arrival():
+    """seed 909: gear0 held for 0.5 s 10 px above its seat, lifted a little and lowered onto it: the procedure ends
+    at the seat, not at the pause (within the relock radius of the seat, but the track went farther after it)."""
+    demo, a, b, j = _shaft1_with_long_rest()
+    pixels = demo.pixels.copy()
+    t = b + 15  # the pause, 9 px above the seat; then 30 frames up 6 px and down 15 px
+    pixels[t : t + 30, j] += np.c_[np.zeros(30), -6.0 * np.sin(np.pi * min_jerk(30)) + 9.0 * min_jerk(30)]
+    pixels[t + 30 :, j] += np.array([0.0, 9.0])
+    p = [q for q in detect_procedures(pixels, demo.valid, LABELS, FPS).procedures if q.target == LABELS[j]]
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - (t + 30)) <= 4
