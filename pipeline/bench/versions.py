@@ -1,21 +1,39 @@
 """Code versions that key the benches' caches: a cached recording, representation or skill is reused only by
 the code that made it (a tracker change must not be measured on representations of the tracker before it).
+A Python file counts by what it does: its syntax tree without docstrings (comments and layout never reach the
+tree), so a documentation edit does not re-key the caches (since session 11: before, one docstring in
+pipeline/representation re-keyed every cached representation, and a re-key costs ~2 min of replay per demo).
 
     >>> sim_version(), perception_version(), imitation_version()   # 10 hex digits each
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 from pathlib import Path
 
 from pipeline.product import ROOT
 
 
+def _behaviour(path: Path) -> bytes:
+    """What a file contributes to a version: a .py file's syntax tree less its docstrings; other files' bytes."""
+    if path.suffix != ".py":
+        return path.read_bytes()
+    tree = ast.parse(path.read_bytes(), filename=str(path))
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree).encode()
+
+
 def code_version(files) -> str:
     h = hashlib.sha256()
-    for f in sorted(Path(f) for f in files):  # (by name and content: the simulator's hash of sessions 1-7)
-        h.update(f.name.encode() + f.read_bytes())
+    for f in sorted(Path(f) for f in files):  # by name and behaviour
+        h.update(f.name.encode() + _behaviour(f))
     return h.hexdigest()[:10]
 
 

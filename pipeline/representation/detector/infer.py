@@ -17,7 +17,7 @@ Plate zoom (weights trained with zoomed crops, ``train --zoom-prob``): the mount
 at the limit of the stride-8 head. After the full frame, the baseplate's box (grown by ``PLATE_MARGIN``) is cut
 out, magnified ``plate_zoom`` times and run again at its own size (a multiple of 32, no letterbox upscaling); its
 part detections, mapped back, join the full frame's before one class-aware NMS. Boxes touching the cut's border are
-dropped (a part cut by it). It costs about 0.4 of a frame (the plate covers ~1/20 of the image).
+dropped (a part cut by it). It costs about a third of a frame (the plate covers ~1/20 of the image).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import torch
 
 from pipeline.representation.detector.augment import PAD_VALUE, letterbox
 from pipeline.representation.detector.classes import CLASSES, DEFAULT_WEIGHTS
-from pipeline.representation.detector.model import STRIDES, YOLOX, decode, flatten_levels, make_grid
+from pipeline.representation.detector.model import STRIDES, YOLOX, decode_probs, flatten_levels, make_grid
 from pipeline.representation.detector.weights import load_weights
 
 try:
@@ -99,6 +99,11 @@ def postprocess(out: torch.Tensor, ratios: list[float], image_hws: list[tuple[in
         k = nms(boxes, conf, label, nms_iou)[:MAX_DETECTIONS]
         results.append([Detection(CLASSES[int(label[i])], float(conf[i]), boxes[i].astype(np.float64)) for i in k])
     return results
+
+
+def _nchw(images: np.ndarray) -> torch.Tensor:
+    """uint8 images (B, H, W, 3) → the network's contiguous float input (B, 3, H, W), 0..255."""
+    return torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2), np.float32))
 
 
 def _check_image(img: np.ndarray) -> None:
@@ -185,8 +190,7 @@ class Detector:
                 return self.model(x.contiguous(memory_format=torch.channels_last))
         xn = x.numpy() if x.is_contiguous() else np.ascontiguousarray(x.numpy())
         raw = torch.from_numpy(self._session().run(None, {"images": xn})[0])
-        y = decode(raw, *self._grid(tuple(x.shape[-2:])))
-        return torch.cat([y[..., :4], y[..., 4:].sigmoid()], -1)
+        return decode_probs(raw, *self._grid(tuple(x.shape[-2:])))
 
     @classmethod
     def load(cls, path: Path = DEFAULT_WEIGHTS, expect_model: str | None = None, backend: str | None = None,
@@ -203,7 +207,7 @@ class Detector:
             lb, r = letterbox(img, self.input_hw)
             batch.append(lb)
             ratios.append(r)
-        return torch.from_numpy(np.ascontiguousarray(np.stack(batch).transpose(0, 3, 1, 2), np.float32)), ratios
+        return _nchw(np.stack(batch)), ratios
 
     def detect_batch(self, images: list[np.ndarray], score_thr: float = 0.3,
                      nms_iou: float = 0.45) -> list[list[Detection]]:
@@ -230,8 +234,7 @@ class Detector:
         hw = (-(-cut.shape[0] // 32) * 32, -(-cut.shape[1] // 32) * 32)
         canvas = np.full((*hw, 3), PAD_VALUE, np.uint8)
         canvas[:cut.shape[0], :cut.shape[1]] = cut
-        x = torch.from_numpy(np.ascontiguousarray(canvas[None].transpose(0, 3, 1, 2), np.float32))
-        zd = postprocess(self.forward(x), [1.0], [cut.shape[:2]], score_thr, nms_iou)[0]
+        zd = postprocess(self.forward(_nchw(canvas[None])), [1.0], [cut.shape[:2]], score_thr, nms_iou)[0]
         ch, cw = cut.shape[:2]
         inner = [Detection(d.label, d.score, d.box / z + np.array([x0, y0, x0, y0], np.float64)) for d in zd
                  if d.label not in ("baseplate", "hand") and d.box[0] > EDGE_PX and d.box[1] > EDGE_PX

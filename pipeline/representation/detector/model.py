@@ -229,6 +229,12 @@ def decode(raw: torch.Tensor, grid: torch.Tensor, strides: torch.Tensor) -> torc
     return torch.cat([xy, wh, raw[..., 4:]], -1)
 
 
+def decode_probs(raw: torch.Tensor, grid: torch.Tensor, strides: torch.Tensor) -> torch.Tensor:
+    """Raw (B, A, 5 + C) → boxes cx, cy, w, h in input pixels, objectness and class probabilities (sigmoid)."""
+    y = decode(raw, grid, strides)
+    return torch.cat([y[..., :4], y[..., 4:].sigmoid()], -1)
+
+
 class YOLOX(nn.Module):
     def __init__(self, num_classes: int, size: ModelSize):
         super().__init__()
@@ -245,8 +251,7 @@ class YOLOX(nn.Module):
         input pixels, objectness and class probabilities (sigmoid)."""
         outs = self.forward_raw(x)
         grid, strides = make_grid([o.shape[-2:] for o in outs], device=x.device)
-        y = decode(flatten_levels(outs), grid, strides)
-        return torch.cat([y[..., :4], y[..., 4:].sigmoid()], -1)
+        return decode_probs(flatten_levels(outs), grid, strides)
 
     def fuse(self) -> YOLOX:
         """Fold every BatchNorm into its conv (inference only; call after ``eval()``)."""
