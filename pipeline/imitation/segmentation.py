@@ -440,7 +440,41 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     if cfg.infer_in_losses:
         for a, b, e in _hidden_moves(f, j, keep, cfg, fps, mass):
             keep[a:b], fill[a:b] = True, e
+    for a, b in _round_trips(keep, known, pos, cfg, fps):
+        keep[a:b], reject[a:b], fill[a:b] = False, True, 0.0
     return keep, reject, fill
+
+
+def _seen_rest(pos: np.ndarray, known: np.ndarray, i: int, s: int, after: bool) -> np.ndarray:
+    """Median position (2,) of the s known frames nearest to frame i on one side (from i on, or before i)."""
+    idx = np.flatnonzero(known[i:])[:s] + i if after else np.flatnonzero(known[:i])[-s:]
+    return _rest_position(pos[idx], 0, len(idx)) if len(idx) else np.full(2, np.nan)
+
+
+def _round_trips(keep: np.ndarray, known: np.ndarray, pos: np.ndarray, cfg: KineticEnergyConfig,
+                 fps: float) -> list[tuple[int, int]]:
+    """[a, b) spans of kept motion after which the part rests where it rested before them: no assembly step.
+
+    Kept runs closer than ``continuation_gap_s`` are one excursion; one that lasts at most ``max_hidden_motion_s``
+    and leaves the part within ``min_displacement_px`` of where it was is a tracker excursion (seed 903: shaft2,
+    covered by the reaching hand, re-initialised onto a wrong spot 170 px away for 1 s, then re-locked where it
+    had rested all along; as a procedure it took the interval of shaft1's, and as "placed" it could not be the
+    O+ of its real procedure later) or a part lifted and put back, which assembles nothing either."""
+    s, gap = int(round(cfg.settle_s * fps)), int(round(cfg.continuation_gap_s * fps))
+    groups: list[list[int]] = []
+    for a, b in _runs(keep):
+        if groups and a - groups[-1][1] <= gap:
+            groups[-1][1] = b
+        else:
+            groups.append([a, b])
+    out = []
+    for a, b in groups:
+        if b - a > cfg.max_hidden_motion_s * fps:
+            continue
+        d = np.linalg.norm(_seen_rest(pos, known, b, s, True) - _seen_rest(pos, known, a, s, False))
+        if d < cfg.min_displacement_px:  # (NaN: unseen on a side, no evidence)
+            out.append((a, b))
+    return out
 
 
 def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnergyConfig, fps: float,

@@ -586,3 +586,20 @@ def test_a_pause_on_the_way_is_not_the_arrival():
     pixels[t + 30 :, j] += np.array([0.0, 9.0])
     p = [q for q in detect_procedures(pixels, demo.valid, LABELS, FPS).procedures if q.target == LABELS[j]]
     assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - (t + 30)) <= 4
+
+
+def test_a_part_that_ends_where_it_rested_before_made_no_procedure():
+    """seed 903: shaft2, covered by the reaching hand, was re-initialised onto a wrong spot 170 px away for 1 s and
+    re-locked where it had rested all along: as a procedure it took shaft1's interval, and as "placed" it could not
+    be the O+ of its own procedure later. A part that ends where it rested before moved nothing into place."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[1]  # shaft1's procedure, before shaft2's own
+    j = LABELS.index("shaft2")
+    pixels, valid = demo.pixels.copy(), demo.valid.copy()
+    l0 = a - 5  # lost as the hand reaches over it, then "found" 170 px away for 1 s, then back at its rest
+    valid[l0 : l0 + 12, j] = False
+    pixels[l0 + 12 : l0 + 42, j] += np.array([170.0, -3.0])
+    pixels[~valid] = np.nan
+    procs = detect_procedures(pixels, valid, LABELS, FPS).procedures
+    assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
+    assert abs(procs[1].i_start - a) <= 3 and abs(procs[1].i_end - b) <= 3
