@@ -371,6 +371,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     motion seen at all (seed 408: shaft1 paused above its hole, was pushed in under the hand and re-found seated
     18 px lower): the loss up to the hand's clearance before it is seen again is a motion run of its own, at the
     energy of the slowest motion that covers that distance in that time (:func:`_hidden_moves`).
+    Kept motion that leaves the part where it rested before it is dropped again (:func:`_round_trips`).
     """
     above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
     above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
