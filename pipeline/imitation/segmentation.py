@@ -544,14 +544,17 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     # 4.6 px above its seat, the tracker converging onto it over 6 frames; with the settle radius the procedure
     # lasted until the re-lock had settled, 22 frames past the release)
     relock = max(r, CONTINUATION_FACTOR * cfg.min_displacement_px)
-    if ends and (l0 := a + ends[-1][0]) > a and a + ends[-1][1] < b and np.all(off_end[a + ends[-1][1] : b] <= relock):
+    if ends and a + ends[-1][1] < b and np.all(off_end[a + ends[-1][1] : b] <= relock):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
         # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
         # re-found 13 frames after the release; seed 302: gear3 hidden for 3 s, re-found 12 frames after)
-        l1 = a + ends[-1][1]
+        l0, l1 = a + ends[-1][0], a + ends[-1][1]
         clear = l1 - _clearance_frames(cfg, fps)
-        if predicted is not None and predicted[l0:l1, tgt].any():  # followed in the hand: no kinematic estimate
+        # followed in the hand, or hidden from the procedure's start (seed 904: gear1 hidden for its whole 5.2 s
+        # transport, re-found 2 px from its seat and re-locked onto it over 6 frames, which counted as motion and
+        # ended the procedure 20 frames late): no kinematic estimate
+        if l0 == a or (predicted is not None and predicted[l0:l1, tgt].any()):
             b = max(l0, clear)
         else:
             b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),

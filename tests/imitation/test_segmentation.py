@@ -603,3 +603,23 @@ def test_a_part_that_ends_where_it_rested_before_made_no_procedure():
     procs = detect_procedures(pixels, valid, LABELS, FPS).procedures
     assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
     assert abs(procs[1].i_start - a) <= 3 and abs(procs[1].i_end - b) <= 3
+
+
+def test_a_part_hidden_for_its_whole_transport_ends_before_its_re_lock():
+    """seed 904: gear1 hidden for its whole 5.2 s transport, re-found 2 px from its seat and re-locked onto it over
+    6 frames: that convergence is the tracker, not the part; the procedure ends the hand's clearance before it is
+    seen again, as when it is re-found exactly on its seat."""
+    order = [(*o[:4], 3.0) if o[0] in ("shaft1", "gear1") else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[2]  # gear1 → shaft1
+    j = LABELS.index(tgt)
+    valid = demo.valid.copy()
+    l0, l1 = a - 45, b + 60
+    valid[l0:l1, j] = False
+    pixels = demo.pixels.copy()
+    pixels[l1 : l1 + 6, j] += np.linspace(2.3, 0.0, 6)[:, None] * np.array([-0.6, 0.8])  # the re-lock
+    pixels[~valid] = np.nan
+    cfg = KineticEnergyConfig()
+    procs = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
+    assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
+    assert procs[2].i_start == l0 and procs[2].i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
