@@ -96,6 +96,10 @@ class KineticEnergyConfig:
     # a far motion shorter than t̂ this soon after a kept motion of the same part continues it (_motion_mask)
     continuation_gap_s: float = 2.0
     hand_clearance_s: float = 0.4  # release → the part seen again as the hand withdraws (_trim; dev demos 300, 302)
+    # the part covered by the reaching hand → its lift: the fingers close on it first (the simulated demonstrator
+    # closes in 0.3 s; a person's grasp takes 0.2-0.5 s). Seed 909: gear3 and gear1, hidden as the hand arrived,
+    # each began its procedure 12 frames before its lift, at the loss (_grasp_frames)
+    hand_grasp_s: float = 0.3
     infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
 
     def __post_init__(self) -> None:
@@ -104,7 +108,7 @@ class KineticEnergyConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("min_floor_fraction", "min_pause_s", "min_displacement_px", "proximity_tie_px", "coaxial_px",
-                     "continuation_gap_s"):
+                     "continuation_gap_s", "hand_grasp_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 < self.threshold_step_fraction < 1:
@@ -204,6 +208,12 @@ def _clearance_frames(cfg: KineticEnergyConfig, fps: float) -> int:
     """Frames from the release to the part seen again as the hand withdraws (``hand_clearance_s``): the latest a
     motion hidden by the hand can have ended before the part is re-found (_motion_mask, _hidden_moves, _trim)."""
     return int(round(cfg.hand_clearance_s * fps))
+
+
+def _grasp_frames(cfg: KineticEnergyConfig, fps: float) -> int:
+    """Frames from a resting part's loss under the reaching hand to its lift (``hand_grasp_s``): the earliest a
+    motion hidden by the hand can have begun (_motion_mask, _hidden_moves, _trim)."""
+    return int(round(cfg.hand_grasp_s * fps))
 
 
 def _odd_frames(seconds: float, fps: float, minimum: int) -> int:
@@ -371,7 +381,6 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     motion seen at all (seed 408: shaft1 paused above its hole, was pushed in under the hand and re-found seated
     18 px lower): the loss up to the hand's clearance before it is seen again is a motion run of its own, at the
     energy of the slowest motion that covers that distance in that time (:func:`_hidden_moves`).
-    Kept motion that leaves the part where it rested before it is dropped again (:func:`_round_trips`).
     """
     above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
     above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
@@ -388,7 +397,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         if cfg.infer_in_losses and (l0 := _loss_before(known, a)) < a:  # seen first already moving
             rest = _rest_position(pos, l0 - s, l0)
             d = float(np.linalg.norm(pos[a] - rest))
-            k_in = _onset_frames(d, speed[a], fps, a - l0)
+            k_in = _onset_frames(d, speed[a], fps, max(a - l0 - _grasp_frames(cfg, fps), 1))
             if k_in and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
                 p_start, hidden_s = rest, hidden_s + k_in / fps
         if cfg.infer_in_losses and (l1 := _loss_after(known, b)) > b and l1 < len(known):  # lost while moving
@@ -441,41 +450,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     if cfg.infer_in_losses:
         for a, b, e in _hidden_moves(f, j, keep, cfg, fps, mass):
             keep[a:b], fill[a:b] = True, e
-    for a, b in _round_trips(keep, known, pos, cfg, fps):
-        keep[a:b], reject[a:b], fill[a:b] = False, True, 0.0
     return keep, reject, fill
-
-
-def _seen_rest(pos: np.ndarray, known: np.ndarray, i: int, s: int, after: bool) -> np.ndarray:
-    """Median position (2,) of the s known frames nearest to frame i on one side (from i on, or before i)."""
-    idx = np.flatnonzero(known[i:])[:s] + i if after else np.flatnonzero(known[:i])[-s:]
-    return _rest_position(pos[idx], 0, len(idx)) if len(idx) else np.full(2, np.nan)
-
-
-def _round_trips(keep: np.ndarray, known: np.ndarray, pos: np.ndarray, cfg: KineticEnergyConfig,
-                 fps: float) -> list[tuple[int, int]]:
-    """[a, b) spans of kept motion after which the part rests where it rested before them: no assembly step.
-
-    Kept runs closer than ``continuation_gap_s`` are one excursion; one that lasts at most ``max_hidden_motion_s``
-    and leaves the part within ``min_displacement_px`` of where it was is a tracker excursion (seed 903: shaft2,
-    covered by the reaching hand, re-initialised onto a wrong spot 170 px away for 1 s, then re-locked where it
-    had rested all along; as a procedure it took the interval of shaft1's, and as "placed" it could not be the
-    O+ of its real procedure later) or a part lifted and put back, which assembles nothing either."""
-    s, gap = int(round(cfg.settle_s * fps)), int(round(cfg.continuation_gap_s * fps))
-    groups: list[list[int]] = []
-    for a, b in _runs(keep):
-        if groups and a - groups[-1][1] <= gap:
-            groups[-1][1] = b
-        else:
-            groups.append([a, b])
-    out = []
-    for a, b in groups:
-        if b - a > cfg.max_hidden_motion_s * fps:
-            continue
-        d = np.linalg.norm(_seen_rest(pos, known, b, s, True) - _seen_rest(pos, known, a, s, False))
-        if d < cfg.min_displacement_px:  # (NaN: unseen on a side, no evidence)
-            out.append((a, b))
-    return out
 
 
 def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnergyConfig, fps: float,
@@ -505,10 +480,12 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
         d = float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - _rest_position(pos, l0 - s, l0)))
         if not d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
             continue
-        end = max(l0 + 1, l1 - clear)
-        v = np.array([[d / ((end - l0) / fps), 0.0]])
+        start, end = l0 + _grasp_frames(cfg, fps), l1 - clear
+        if end <= start:  # no time for the hand to close on it, move it and withdraw: a re-initialisation elsewhere
+            continue
+        v = np.array([[d / ((end - start) / fps), 0.0]])
         e = float(_energy(v, np.zeros_like(v), mass, cfg, fps)[0])  # ("power": 0 without an acceleration)
-        out.append((l0, end, max(e, float(f.noise_floor[j]))))
+        out.append((start, end, max(e, float(f.noise_floor[j]))))
     return out
 
 
@@ -569,7 +546,8 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
             b = lo + int(near[0])
     if losses and (l1 := a + losses[0][1]) < b and losses[0][0] > 0 and np.all(off_start[a : a + losses[0][0]] <= r):
         l0 = a + losses[0][0]
-        a = l1 - _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps, l1 - l0)
+        a = l1 - _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps,
+                               max(l1 - l0 - _grasp_frames(cfg, fps), 1))
     else:
         rest = known & (e <= f.noise_floor[tgt]) & (off_start <= r)
         if len(near := np.flatnonzero(rest[a:mid])):

@@ -247,17 +247,25 @@ def test_burst_that_survives_every_threshold_is_dropped():
 
 def test_motion_that_begins_while_the_part_is_hidden_starts_in_the_loss():
     """The hand closing on a part hides it at the lift (seed 501, gear1: re-found 0.33 s later already at
-    90 px/s): the motion began inside the loss, so the interval starts there, not where the part is seen again."""
+    90 px/s): the motion began inside the loss, so the interval starts there, not where the part is seen again —
+    but not before the fingers closed on it (hand_grasp_s after the loss began: seeds 903, 904, 909, 911 lost the
+    part 0.4 s before its lift)."""
     demo = make_demo(0, disturbances=False)
     a, b, tgt, _ = demo.gt[2]
     j = LABELS.index(tgt)
-    valid = demo.valid.copy()
-    valid[a - 3 : a + 12, j] = False  # lost from 3 frames before its lift to 12 frames into it
-    pixels = demo.pixels.copy()
-    pixels[~valid] = np.nan
-    p = detect_procedures(pixels, valid, LABELS, FPS).procedures[2]
+    def lost_from(before):  # lost from `before` frames before its lift to 12 frames into it
+        valid = demo.valid.copy()
+        valid[a - before : a + 12, j] = False
+        pixels = demo.pixels.copy()
+        pixels[~valid] = np.nan
+        return pixels, valid
+
+    p = detect_procedures(*lost_from(12), LABELS, FPS).procedures[2]
     assert p.target == tgt and abs(p.i_start - a) <= 3 and abs(p.i_end - b) <= 3
-    late = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(infer_in_losses=False)).procedures[2]
+    p = detect_procedures(*lost_from(3), LABELS, FPS).procedures[2]  # hidden later than the prior: a bit late
+    assert p.target == tgt and 0 <= p.i_start - a <= int(round(KineticEnergyConfig().hand_grasp_s * FPS))
+    cfg = KineticEnergyConfig(infer_in_losses=False)
+    late = detect_procedures(*lost_from(3), LABELS, FPS, cfg).procedures[2]
     assert late.i_start >= a + 12  # seen only from the loss's end
 
 
@@ -486,7 +494,8 @@ def test_a_part_hidden_for_its_whole_transport_still_makes_its_procedure():
     procs = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
     assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
     p = procs[2]
-    assert p.i_start == l0 and p.i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
+    assert p.i_start == l0 + int(round(cfg.hand_grasp_s * FPS))  # the fingers close before the lift
+    assert p.i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
 
 
 def test_glimpses_of_a_part_moved_under_the_hand_do_not_split_its_hidden_motion():
@@ -588,23 +597,6 @@ def test_a_pause_on_the_way_is_not_the_arrival():
     assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - (t + 30)) <= 4
 
 
-def test_a_part_that_ends_where_it_rested_before_made_no_procedure():
-    """seed 903: shaft2, covered by the reaching hand, was re-initialised onto a wrong spot 170 px away for 1 s and
-    re-locked where it had rested all along: as a procedure it took shaft1's interval, and as "placed" it could not
-    be the O+ of its own procedure later. A part that ends where it rested before moved nothing into place."""
-    demo = make_demo(0, disturbances=False)
-    a, b, tgt, _ = demo.gt[1]  # shaft1's procedure, before shaft2's own
-    j = LABELS.index("shaft2")
-    pixels, valid = demo.pixels.copy(), demo.valid.copy()
-    l0 = a - 5  # lost as the hand reaches over it, then "found" 170 px away for 1 s, then back at its rest
-    valid[l0 : l0 + 12, j] = False
-    pixels[l0 + 12 : l0 + 42, j] += np.array([170.0, -3.0])
-    pixels[~valid] = np.nan
-    procs = detect_procedures(pixels, valid, LABELS, FPS).procedures
-    assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
-    assert abs(procs[1].i_start - a) <= 3 and abs(procs[1].i_end - b) <= 3
-
-
 def test_a_part_hidden_for_its_whole_transport_ends_before_its_re_lock():
     """seed 904: gear1 hidden for its whole 5.2 s transport, re-found 2 px from its seat and re-locked onto it over
     6 frames: that convergence is the tracker, not the part; the procedure ends the hand's clearance before it is
@@ -622,4 +614,25 @@ def test_a_part_hidden_for_its_whole_transport_ends_before_its_re_lock():
     cfg = KineticEnergyConfig()
     procs = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
     assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
-    assert procs[2].i_start == l0 and procs[2].i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
+    assert procs[2].i_start == l0 + int(round(cfg.hand_grasp_s * FPS))
+    assert procs[2].i_end == l1 - int(round(cfg.hand_clearance_s * FPS))
+
+
+@pytest.mark.parametrize("lost_at", [-5, 10])
+def test_a_loss_too_short_for_the_hand_to_move_the_part_holds_no_hidden_move(lost_at):
+    """seed 903: shaft2, covered by the hand reaching past it for shaft1, was re-initialised onto a wrong spot 170 px
+    away for 1 s, then re-locked where it had rested all along. Its 0.4 s loss was read as a hidden move lasting
+    the time left between the fingers closing and the hand's clearance, at 170 px per frame: O+ of shaft1's
+    interval, and as "placed" it could not be the O+ of its own procedure later. The hand cannot close on a part,
+    move it and withdraw in that time: no hidden move."""
+    demo = make_demo(0, disturbances=False)
+    a, b, tgt, _ = demo.gt[1]  # shaft1's procedure, before shaft2's own
+    j = LABELS.index("shaft2")
+    pixels, valid = demo.pixels.copy(), demo.valid.copy()
+    l0 = a + lost_at
+    valid[l0 : l0 + 12, j] = False
+    pixels[l0 + 12 : l0 + 42, j] += np.array([170.0, -3.0])
+    pixels[~valid] = np.nan
+    procs = detect_procedures(pixels, valid, LABELS, FPS).procedures
+    assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
+    assert abs(procs[1].i_start - a) <= 3 and abs(procs[1].i_end - b) <= 3
