@@ -216,6 +216,12 @@ def _grasp_frames(cfg: KineticEnergyConfig, fps: float) -> int:
     return int(round(cfg.hand_grasp_s * fps))
 
 
+def _onset_after_grasp(d_px: float, v_px_s: float, fps: float, loss: int, cfg: KineticEnergyConfig) -> int:
+    """:func:`_onset_frames` for a motion seen first as the part is re-found after a ``loss`` frames long: it began
+    inside the loss, but not before the fingers closed on the part (``hand_grasp_s`` after the loss began)."""
+    return _onset_frames(d_px, v_px_s, fps, max(loss - _grasp_frames(cfg, fps), 1))
+
+
 def _odd_frames(seconds: float, fps: float, minimum: int) -> int:
     w = max(minimum, int(round(seconds * fps)))
     return w if w % 2 else w + 1
@@ -397,7 +403,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         if cfg.infer_in_losses and (l0 := _loss_before(known, a)) < a:  # seen first already moving
             rest = _rest_position(pos, l0 - s, l0)
             d = float(np.linalg.norm(pos[a] - rest))
-            k_in = _onset_frames(d, speed[a], fps, max(a - l0 - _grasp_frames(cfg, fps), 1))
+            k_in = _onset_after_grasp(d, speed[a], fps, a - l0, cfg)
             if k_in and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
                 p_start, hidden_s = rest, hidden_s + k_in / fps
         if cfg.infer_in_losses and (l1 := _loss_after(known, b)) > b and l1 < len(known):  # lost while moving
@@ -457,11 +463,12 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
                   mass: float) -> list[tuple[int, int, float]]:
     """(start, end, energy) of motions of part j that happened inside a loss: the part rested before it (no kept
     run ends where the loss begins; a kept run where it is re-found may reach back into the loss, not over all of
-    it), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from
-    where it was lost — farther than the tracker's re-initialisation bias. The motion starts as it is lost (the
-    hand took or pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew),
-    at the constant speed that covers the distance in that time (for the "power" form, no speed is known: the
-    noise floor). A loss longer than ``max_hidden_motion_s`` is no evidence of when the part moved: skipped.
+    it), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from where it was lost — farther than the
+    tracker's re-initialisation bias. The motion starts ``hand_grasp_s`` after it is lost (the hand closed on it or
+    pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew; a loss too
+    short for both holds no move: seed 903, a re-initialisation elsewhere), at the constant speed that covers the
+    distance in that time (for the "power" form, no speed is known: the noise floor). A loss longer than
+    ``max_hidden_motion_s`` is no evidence of when the part moved: skipped.
     Glimpses — the part seen for less than t̂ between two losses — are part of the loss: no rest is read from
     them (seed 703: gear0 lowered 22 px onto its seat under the hand, seen for 8 and 3 frames on the way down,
     so no single loss moved it 15 px, and its procedure ended 67 frames early)."""
@@ -546,8 +553,7 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
             b = lo + int(near[0])
     if losses and (l1 := a + losses[0][1]) < b and losses[0][0] > 0 and np.all(off_start[a : a + losses[0][0]] <= r):
         l0 = a + losses[0][0]
-        a = l1 - _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps,
-                               max(l1 - l0 - _grasp_frames(cfg, fps), 1))
+        a = l1 - _onset_after_grasp(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps, l1 - l0, cfg)
     else:
         rest = known & (e <= f.noise_floor[tgt]) & (off_start <= r)
         if len(near := np.flatnonzero(rest[a:mid])):
