@@ -26,7 +26,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from pipeline.errors import NotImplementedYet, UserError
 
 PARTS_HELP = "baseplate, shaft1, shaft2, gear0, gear1, gear2, gear3"
-BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline")
+BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline", "safety")
 
 
 class _Parser(argparse.ArgumentParser):

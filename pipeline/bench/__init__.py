@@ -16,7 +16,8 @@ from pipeline.report import table
 
 IMPLEMENTED = {"dmp": "pipeline.bench.dmp", "segmentation": "pipeline.bench.segmentation",
                "tracker": "pipeline.bench.tracker", "detector": "pipeline.bench.detector",
-               "execute": "pipeline.bench.execute", "pipeline": "pipeline.bench.pipeline"}
+               "execute": "pipeline.bench.execute", "pipeline": "pipeline.bench.pipeline",
+               "safety": "pipeline.bench.safety"}
 PENDING: dict[str, str] = {}
 
 

@@ -74,7 +74,7 @@ def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory:
                                                          0.0, reason=f"error: {type(e).__name__}: {e}"))
                 stop = stop or cfg.stop_after_failure
                 continue
-            ex.servo.hold(settle_s, watch=False)  # release + 1 s of settling before scoring
+            ex.settle(settle_s, out)  # release + 1 s of settling before scoring, watched
             score = score_procedure(case.cell, proc.target, proc.reference)
             rec = ProcedureRecord(proc.target, proc.reference, score.success and out.status == "released",
                                   score.position_error_mm, score.tilt_deg, out.collision, out.reaction,

@@ -15,7 +15,11 @@ joints and wrist F/T::
 […] = closed loop only; ``closed_loop=False`` is the paper's ablation without re-observation after grasp.
 Eq. (21): T_base_tcp(t) = T_base_cam · T_cam_ref · T_ref_target(t) · T_target_tcp, with T_target_tcp
 measured in the hand as (T_base_cam · T_cam_target)⁻¹ · T_base_tcp(FK). A wrist force change over
-10 N from the value after the grasp at any time is a collision: stop, open, retreat upward, fail.
+10 N from the value after the grasp at any time is a collision. The watch (safety.py) reads every control
+period of every motion, gripper action, observation and wait, and stops the arm itself; the reaction opens
+the gripper (force-limited), backs off and retreats upward, all watched. Then the camera decides: a part
+seen seated is mounted ("seated; contact during release, handled") and what depends on it goes on; a part
+seen standing on the table is picked again (``ExecConfig.retries``); otherwise the procedure failed.
 """
 
 from __future__ import annotations
@@ -75,6 +79,13 @@ class ExecConfig:
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
     gear_release_depth_m: float | None = 0.004  # gears: let go this far below the last contact (None: push home)
     max_dmp_extra_s: float = 2.0
+    # The most each finger pushes while opening (a 2F gripper's force setting limits both directions): a finger
+    # opening into a neighbour stalls at this force, below the watch's threshold plus the hand's other loads.
+    # Opening at the motor's full 125 N into a neighbour built up 160 N on the wrist (tests/reproduction/
+    # test_safety.py, the release case).
+    open_force_n: float = 20.0
+    backoff_m: float = 0.01  # the reaction's first move, away from the contact (or back along the approach axis)
+    retries: int = 1  # a part knocked off by a contact and seen standing on the table is picked again this often
     insert: InsertConfig = field(default_factory=InsertConfig)
 
 
@@ -92,6 +103,17 @@ class ProcedureOutcome:
     insert_status: str = ""
     slip_mm: float | None = None  # in-hand shift (plan → in-hand observation); None: not seen in the hand
     force_trace: object = None
+    stops: list = field(default_factory=list)  # safety.Stop of every stop of the watch in this procedure
+    handled: str = ""  # what a stop was and how the procedure went on ("seated; contact during release, handled")
+    retried: list[str] = field(default_factory=list)  # why each retry was made
+    unwatched_s: float = 0.0  # time the watch did not see (must be 0)
+    unwatched_peak_n: float = 0.0  # largest |Δf| in it (must be 0)
+
+    def summarise(self, dt: float) -> None:
+        """Peak force and unwatched time from the force trace (again after the settling that follows)."""
+        if self.force_trace is not None:
+            self.peak_force_n = self.force_trace.peak()
+            self.unwatched_s, self.unwatched_peak_n = self.force_trace.unwatched(dt)
 
 
 class ProcedureFailed(Exception):
@@ -137,7 +159,23 @@ class Executor:
             raise ProcedureFailed(f"{status} during {what}")
 
     def _observe(self, labels, hints=None, n: int = 1) -> dict:
-        return observe_averaged(self.observer, labels, n, step=lambda: self.servo.hold(0.02, watch=False), hints=hints)
+        return observe_averaged(self.observer, labels, n, hints=hints,
+                                step=lambda: self._check(self.servo.hold(0.02), "an observation"))
+
+    def _open(self, width_m: float | None, what: str) -> float:
+        """Open the gripper, force-limited and watched: a finger opening into something is a contact (the watch
+        stops the fingers there, and the reaction backs off along the approach axis)."""
+        gap = self.robot.open(width_m, force_n=self.cfg.open_force_n, stop_if=self.monitor.check)
+        self._check(COLLISION if self.monitor.hit else OK, what)
+        return gap
+
+    def _close(self, force_n: float) -> bool:
+        """Close on the part, watched: a finger pushing a neighbour, or the part dragged over the table, is a
+        contact."""
+        self.monitor.set_phase("close")
+        held = self.robot.close(force_n, stop_if=self.monitor.check)
+        self._check(COLLISION if self.monitor.hit else OK, "the grasp")
+        return held
 
     def _clear_view(self) -> bool:
         """Move the arm to its home pose, which the camera sees above the work area (none of the work area's
@@ -146,8 +184,10 @@ class Executor:
         if np.linalg.norm(self.servo.T_cmd[:3, 3] - T_home[:3, 3]) < 0.01:
             return False
         log.info("looking again from the home pose")
+        self.monitor.set_phase("home")
         T_up = self.servo.T_cmd.copy()  # straight up first, clear of what is below
         T_up[:3, 3] += max(0.0, T_home[2, 3] - T_up[2, 3]) * UP
+        self.servo.sync()
         self._check(self.servo.line(T_up, 2 * self.cfg.descend_speed_m_s), "the move to look again")
         self._check(self.servo.joint_move(T_home, self.cfg.transfer_s), "the move to look again")
         return True
@@ -246,15 +286,98 @@ class Executor:
         return G.invert(T_tcp_part)
 
     def _react(self) -> str:
-        """Post-collision reaction (paper): stop, open the gripper, retreat upward."""
-        self.robot.command_joints(self.robot.joint_positions())
-        self.robot.step_control(5)
-        self.robot.open()
-        self.servo.sync()
-        T_up = self.servo.T_cmd.copy()
-        T_up[:3, 3] += 0.05 * UP
-        self.servo.line(T_up, 0.05, watch=False)
-        return "stopped, opened gripper, retreated 5 cm up"
+        """The reaction to a stop of the watch (which already stopped the arm and the fingers in the period of the
+        contact): open the gripper (force-limited; not when opening is what met the obstacle), back off
+        ``backoff_m`` away from the contact — along the measured push on the tool, or back along the approach
+        axis when the fingers opened into something — then 5 cm up. Every move is watched: one that makes the
+        contact worse stops too. Returns what was done."""
+        cfg, mon, robot, servo = self.cfg, self.monitor, self.robot, self.servo
+        phase = mon.stops[-1].phase if mon.stops else mon.phase
+        push = mon.force_base()  # the environment's push on the tool at the stop, base frame
+        servo.sync()
+        mon.set_phase("reaction")
+        done = ["stopped"]
+        opening = phase in ("release", "open")
+        if not opening:
+            mon.begin_reaction()
+            gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
+            done.append("opened gripper" if not mon.hit else f"opening stopped by a contact at {1e3 * gap:.0f} mm")
+        if opening or np.linalg.norm(push) < 1.0:
+            away, how = -servo.T_cmd[:3, 2], "back along the approach axis"
+        else:
+            away, how = push / np.linalg.norm(push), "away from the contact"
+        for move, speed, label in ((cfg.backoff_m * away, 0.02, f"backed off {1e3 * cfg.backoff_m:.0f} mm {how}"),
+                                   (0.05 * UP, 0.05, "retreated 5 cm up")):
+            mon.begin_reaction()
+            servo.sync()
+            T = servo.T_cmd.copy()
+            T[:3, 3] += move
+            st = servo.line(T, speed)
+            done.append(label if st == OK else f"{label} — stopped ({st})")
+            if not opening and st == OK and robot.finger_gap_m() < 2 * robot.spec.finger_stroke_m - 0.002:
+                mon.begin_reaction()  # clear of what pinned the fingers: open the rest of the way
+                gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
+                done.append(f"opened gripper ({1e3 * gap:.0f} mm)" if not mon.hit else
+                            f"opening stopped by a contact at {1e3 * gap:.0f} mm")
+        what = ", ".join(done)
+        if not mon.end_reaction(what):
+            what += f"; still {mon.last_delta_n:.1f} N: the arm stays stopped"
+        servo.sync()
+        return what
+
+    def _let_go(self) -> str:
+        """After a failure without a contact: open and go 5 cm up, watched. Returns the reaction if that met
+        something, else ''."""
+        try:
+            self.monitor.set_phase("let go")
+            self.servo.sync()
+            self._open(None, "letting go")
+            self.servo.sync()
+            T_up = self.servo.T_cmd.copy()
+            T_up[:3, 3] += 0.05 * UP
+            self._check(self.servo.line(T_up, 0.05), "the move up after letting go")
+        except ProcedureFailed as e:
+            return f"{e.reason}: {self._react()}" if e.collision else ""
+        return ""
+
+    def settle(self, seconds: float, out: ProcedureOutcome | None = None) -> None:
+        """Hold still, watched (the settling after a release, before the next look); a contact is reacted to and
+        recorded in ``out``."""
+        self.monitor.set_phase("settle")
+        if self.monitor.hit:
+            return
+        if self.servo.hold(seconds) == COLLISION:
+            what = f"contact while settling: {self._react()}"
+            log.info("%s", what)
+            if out is not None:
+                out.reaction = f"{out.reaction}; {what}" if out.reaction else what
+        if out is not None:
+            out.summarise(self.robot.dt)
+
+    def _in_place_after(self, proc) -> np.ndarray | None:
+        """After a failure: :meth:`_seen_in_place`, looked at from where the arm is and, failing that, from the home
+        pose (the arm above the seat hides it). Perception only."""
+        try:
+            T = self._seen_in_place(proc)
+            if T is None and not self.monitor.hit and self._clear_view():
+                T = self._seen_in_place(proc)
+            return T
+        except ProcedureFailed as e:
+            if e.collision:
+                self._react()
+            return None
+
+    def _graspable(self, name: str) -> bool:
+        """The part is seen standing on the table (its bottom within 1 cm of the table top, upright within the
+        table prior), where the grasp planner can pick it again."""
+        try:
+            obs = self._observe([name], n=self.cfg.observe_n)
+        except ProcedureFailed:
+            return False
+        if name not in obs:
+            return False
+        T = obs[name].T_base_part
+        return abs(float(T[2, 3])) < 0.01 and G.axis_tilt(T[:3, :3], np.eye(3)) < math.radians(self.cfg.table_upright_deg)
 
     def _seen_in_place(self, proc) -> np.ndarray | None:
         """T_base_part of ``proc``'s O+ if the camera sees it at its goal on O⊥ (the CAD mounted pose when O⊥ is its
@@ -370,36 +493,55 @@ class Executor:
 
     # ------------------------------------------------------------------ one procedure
     def run_procedure(self, i: int) -> ProcedureOutcome:
+        """Run procedure ``i``. After a failure what the camera sees decides: seated → mounted; knocked off but
+        standing on the table → picked again (up to ``retries``); else failed."""
         proc = self.skill.procedures[i]
         self.current = i
         out = ProcedureOutcome(proc.target, proc.reference)
         t0 = self.cell.t_s
-        self.monitor.trace = type(self.monitor.trace)()
-        self.monitor.tripped = None
-        self._avg: dict[str, PoseAverager] = {}  # per procedure: all estimates of the reference and in-hand pose
-        self._grasp: np.ndarray | None = None  # the executed grasp's T_part_tcp
-        self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
-        try:
-            self._run(proc, out)
-            out.status = "released"
-        except ProcedureFailed as e:
-            out.status, out.reason, out.collision = "failed", e.reason, e.collision
-            if e.collision:
-                out.reaction = self._react()
-            else:
-                self.robot.open()
-                self.servo.sync()
-                T_up = self.servo.T_cmd.copy()
-                T_up[:3, 3] += 0.05 * UP
-                self.servo.line(T_up, 0.05, watch=False)
-        if out.status == "failed" and not out.collision and self._seen_in_place(proc) is not None:
-            # an insertion that stuck and was let go can still have dropped home: what the camera sees decides
-            log.info("%s seen in place after: %s", proc.target, out.reason)
-            out.status, out.insert_status, out.reason = "released", f"{out.insert_status} (seen in place)", ""
+        self.monitor.new_log()
+        out.stops, out.force_trace = self.monitor.stops, self.monitor.trace
+        for attempt in range(1 + max(0, self.cfg.retries)):
+            self._avg: dict[str, PoseAverager] = {}  # all estimates of the reference and in-hand pose
+            self._grasp: np.ndarray | None = None  # the executed grasp's T_part_tcp
+            self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
+            try:
+                if self.monitor.hit:
+                    raise ProcedureFailed(f"the arm is stopped in contact ({self.monitor.last_delta_n:.1f} N) "
+                                          "since an earlier stop: a person must clear it")
+                self._run(proc, out)
+                out.status, out.reason = "released", ""
+                break
+            except ProcedureFailed as e:
+                err = e
+            out.status, out.reason, out.collision = "failed", err.reason, out.collision or err.collision
+            if err.collision:
+                reaction = self._react()
+                out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
+            elif not self.monitor.hit:
+                reaction = self._let_go()
+                if reaction:
+                    out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
+            if self.monitor.hit:
+                break  # stopped in contact: nothing moves any more
+            T_seen = self._in_place_after(proc)
+            if T_seen is not None:
+                # what the camera sees decides: the part is seated, whatever happened after it seated
+                stop_phase = next((st.phase for st in out.stops if st.phase != "reaction"), "")
+                out.handled = (f"seated; contact during {stop_phase}, handled" if err.collision
+                               else f"seen in place after: {err.reason}")
+                log.info("%s %s", proc.target, out.handled)
+                out.status, out.insert_status = "released", f"{out.insert_status} (seen in place)"
+                self.placed[proc.target] = T_seen
+                break
+            if not (err.collision and attempt < self.cfg.retries and self._graspable(proc.target)):
+                break
+            log.info("%s: %s; seen standing on the table: picking it again", proc.target, err.reason)
+            out.retried.append(err.reason)
         out.duration_s = self.cell.t_s - t0
-        out.peak_force_n = self.monitor.trace.peak()
-        out.force_trace = self.monitor.trace
+        out.summarise(self.robot.dt)
         if out.status == "released":
+            out.reason = ""
             self.mounted.append(proc.target)
         return out
 
@@ -427,7 +569,8 @@ class Executor:
             T_grasp = T_b_part @ plan.T_part_tcp
             T_hover = T_grasp.copy()
             T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]
-            robot.open(plan.open_width_m)
+            self.monitor.set_phase("open")
+            self._open(plan.open_width_m, "opening before the approach")
             self._event("approach")
             self._check(servo.joint_move(T_hover, cfg.transfer_s), "approach")
             if not cfg.closed_loop:
@@ -463,7 +606,7 @@ class Executor:
         T_near[:3, 3] += cfg.final_m * T_b_part[:3, 2]
         self._check(servo.line(T_near, cfg.descend_speed_m_s, settle_s=0.0), "descent to the grasp")
         self._check(servo.line(T_grasp, cfg.final_speed_m_s), "descent to the grasp")
-        held = robot.close(cfg.grip_force_n)
+        held = self._close(cfg.grip_force_n)
         gap = robot.finger_gap_m()
         if not held or abs(gap - plan.width_m) > 0.006:
             raise ProcedureFailed(f"grasp missed {P} (finger gap {gap * 1e3:.1f} mm, "
@@ -491,7 +634,8 @@ class Executor:
                 log.info("%s (failed earlier) is seen in place: going on", S)
                 self.mounted.append(S)
                 self.placed[S] = T_seen
-        self.monitor.rebase("observe")  # empty gripper
+        if not self.monitor.rebase("observe"):  # empty gripper
+            self._check(COLLISION, "the first look")
         self._event("observe")
         labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
                                                              if self.spec.parts[P].meshes_with else [])]))
@@ -530,7 +674,8 @@ class Executor:
             # gear): every later goal keeps that turn
             self._turn = plan.goal_turn_rad
             g = g @ G.make_T(G.rot_z(plan.goal_turn_rad), np.zeros(3))
-        self.monitor.rebase("transport")  # the paper's reference: the force after the grasp
+        if not self.monitor.rebase("transport"):  # the paper's reference: the force after the grasp
+            self._check(COLLISION, "lift")
         mark("transport")
         # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
         T_tcp = servo.T_measured()
@@ -594,9 +739,10 @@ class Executor:
         self._event("release")
         servo.sync()
         self.placed[P] = servo.T_cmd @ G.invert(T_P_tcp)
-        robot.open(plan.release_width_m)
+        self._open(plan.release_width_m, "release")
         servo.sync()
-        self.monitor.rebase("retreat")
+        if not self.monitor.rebase("retreat"):
+            self._check(COLLISION, "release")
         T_up = servo.T_cmd.copy()
         T_up[:3, 3] += cfg.hover_m * T_b_ref[:3, 2]
         self._check(servo.line(T_up, cfg.descend_speed_m_s), "retreat")
@@ -635,17 +781,18 @@ class Executor:
             T_above, T_start = T_end.copy(), T_end.copy()
             T_above[:3, 3] += (start + 0.03) * a
             T_start[:3, 3] += start * a
-            robot.open(width)
+            self._open(width, "the move to press")
             servo.sync()
             self._check(servo.line(T_above, cfg.descend_speed_m_s), "the move to press")
             self._check(servo.line(T_start, cfg.descend_speed_m_s), "the move to press")
-            self.monitor.rebase("press")
+            if not self.monitor.rebase("press"):
+                self._check(COLLISION, "the move to press")
             st, h_end = press_down(servo, self.monitor, T_end, a, start, cfg.press_force_n,
                                    speed_m_s=cfg.insert.slow_speed_m_s)
             out.insert_status += f", pressed ({st}, {1e3 * h_end:+.1f} mm)"
             if st == COLLISION:
                 self._check(COLLISION, "pressing the gear home")
-            self.monitor.rebase("retreat")
+            self.monitor.set_phase("retreat")  # no re-tare: the fingertips may still touch the gear
             self._check(servo.line(T_above, cfg.descend_speed_m_s), "the retreat after pressing")
 
     def _follow(self, dmp, g, T_b_ref0, T_P_tcp0, h_eng, out, proc, seen) -> None:

@@ -6,8 +6,10 @@
 
 Every control period the commanded TCP pose is solved by the analytic IK nearest the last command
 (the arm keeps its configuration), the joint step is limited to ``velocity_fraction`` of each joint's
-velocity limit, the arm is stepped, and the wrist force is checked (:class:`ForceMonitor`). A step
-whose pose has no IK solution, or would need a jump (a branch change), is refused: the arm holds.
+velocity limit, and the arm is stepped. The wrist force watch (:class:`ForceMonitor`) reads every control
+period by itself and stops the arm on a contact; a motion polls its latch before and after each period and
+returns ``collision`` (it never commands past a stop). A step whose pose has no IK solution, or would need a
+jump (a branch change), is refused: the arm holds.
 """
 
 from __future__ import annotations
@@ -45,8 +47,10 @@ class Servo:
     def T_measured(self) -> np.ndarray:
         return self.robot.fk()
 
-    def tick(self, T_base_tcp: np.ndarray | None = None, watch: bool = True) -> str:
+    def tick(self, T_base_tcp: np.ndarray | None = None) -> str:
         """One control period towards ``T_base_tcp`` (None: hold). Returns ok, collision or ik_failed."""
+        if self.monitor.hit:
+            return COLLISION
         status = OK
         if T_base_tcp is not None:
             q = self.robot.ik(T_base_tcp, self.q_cmd)
@@ -58,19 +62,17 @@ class Servo:
                 self.T_cmd = np.asarray(T_base_tcp, float)
         self.robot.command_joints(self.q_cmd)
         self.robot.step_control()
-        if watch and self.monitor.check():
-            return COLLISION
-        return status
+        return COLLISION if self.monitor.hit else status
 
-    def hold(self, duration_s: float, watch: bool = True) -> str:
+    def hold(self, duration_s: float) -> str:
         for _ in range(max(1, int(round(duration_s / self.robot.dt)))):
-            st = self.tick(None, watch)
+            st = self.tick(None)
             if st != OK:
                 return st
         return OK
 
     def line(self, T_goal: np.ndarray, speed_m_s: float = 0.1, duration_s: float | None = None,
-             watch: bool = True, settle_s: float = 0.1) -> str:
+             settle_s: float = 0.1) -> str:
         """Straight line (position) + slerp (orientation) from the last command to ``T_goal``, min-jerk timing."""
         T0 = self.T_cmd.copy()
         T_goal = np.asarray(T_goal, float)
@@ -87,13 +89,15 @@ class Servo:
         Rs = G.quat_to_R(G.slerp(q0, q1, s))
         for k in range(n):
             T = G.make_T(Rs[k], (1 - s[k]) * T0[:3, 3] + s[k] * T_goal[:3, 3])
-            st = self.tick(T, watch)
+            st = self.tick(T)
             if st != OK:
                 return st
-        return self.hold(settle_s, watch) if settle_s > 0 else OK
+        return self.hold(settle_s) if settle_s > 0 else OK
 
-    def joint_move(self, T_goal: np.ndarray, duration_s: float | None = None, watch: bool = True) -> str:
+    def joint_move(self, T_goal: np.ndarray, duration_s: float | None = None) -> str:
         """Joint-space minimum-jerk motion to a pose (for long transfers high above the table)."""
+        if self.monitor.hit:
+            return COLLISION
         q1 = self.robot.ik(T_goal, self.q_cmd)
         if q1 is None:
             return IK_FAILED
@@ -108,7 +112,8 @@ class Servo:
             self.q_cmd = q0 + s[k] * dq
             self.robot.command_joints(self.q_cmd)
             self.robot.step_control()
-            if watch and self.monitor.check():
+            if self.monitor.hit:
+                self.sync()
                 return COLLISION
         self.T_cmd = self.robot.fk(self.q_cmd)
         return OK

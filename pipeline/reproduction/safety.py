@@ -1,14 +1,28 @@
-"""Force-threshold collision check (paper Sec. 4: FT-300s, 10 N) and the post-collision reaction.
+"""The wrist force watch (paper Sec. 4: FT-300s, 10 N): never blind, and the stop it makes.
 
-    >>> mon = ForceMonitor(robot, threshold_n=10.0)
-    >>> mon.rebase("after grasp")        # the reference value the change is measured from
-    >>> if mon.check(): ...              # every control period: True once |Δf| > 10 N
+    >>> mon = ForceMonitor(robot, threshold_n=10.0, clock=lambda: cell.t_s)   # watches from here on
+    >>> mon.rebase("transport")      # tare on the present load: the reference the change is measured from
+    >>> servo.line(T, 0.1)           # every control period of any motion, wait or hold is read and judged
+    >>> mon.hit, mon.stops[-1].latency_s
     >>> plot_force_trace(mon.trace, "runs/x/exec/case0_gear1_force.png", threshold_n=10.0)
 
-The monitored quantity is the paper's: the change of the external force on the end effector relative
-to its value after the grasp (``rebase``), ‖f(t) − f_ref‖ in newtons, read from the wrist sensor at the
-control rate. The force trace (time, |Δf|, f vector, phase) is kept for every procedure so that a
-failed one can be plotted.
+The monitored quantity is the paper's: the change of the external force on the end effector relative to
+its value after the grasp (``rebase``), ‖f(t) − f_ref‖ in newtons. The watch is a control hook of the
+robot: it reads the sensor at the end of **every** control period, whatever is stepping the world (an arm
+motion, the fingers opening or closing, an observation's hold, the settling between procedures), so no
+interval goes unwatched; the trace records every reading with the phase and whether the watch was armed.
+
+A contact is a change over ``threshold_n`` (10 N) in ``confirm`` consecutive readings (rigid simulated
+contacts give one- or two-period impulses of 10–15 N when gear teeth or a chamfer engage), or a single
+reading over ``hard_limit_n`` (15 N): the debounce never holds back a reaction past 15 N. The watch stops
+the arm and the fingers itself, in the period of that reading (the stop command acts from the next
+physics step), and latches ``hit``: every motion and gripper loop polls it and returns. A re-tare is a
+reading too: one asked for while the change exceeds the threshold would hide a contact, so it stops
+instead (tests/reproduction/test_safety.py).
+
+During the reaction (:meth:`begin_reaction` … :meth:`end_reaction`) backing off relieves the contact; the
+same rule, measured from the larger of the reading that stopped the arm and the lowest since the
+reaction's move began, tells a contact made worse or a new one, which stops that move too.
 """
 
 from __future__ import annotations
@@ -20,6 +34,7 @@ import numpy as np
 import pybullet as p
 
 COLLISION_THRESHOLD_N = 10.0
+HARD_LIMIT_N = 15.0
 
 
 def external_force(robot) -> np.ndarray:
@@ -47,71 +62,189 @@ def external_force(robot) -> np.ndarray:
 
 
 @dataclass
+class Stop:
+    """One stop of the watch: when, in which phase, how hard, how fast."""
+
+    phase: str
+    t_s: float  # the control period in which the watch stopped the arm
+    first_over_s: float  # the first reading of this contact over the threshold
+    trigger_n: float  # |Δf| of the reading that stopped the arm
+    peak_n: float  # the largest |Δf| from the first reading over the threshold to the end of the reaction
+    reaction: str = ""
+    relieved: bool | None = None  # the contact was relieved by the reaction (|Δf| back under the threshold)
+    tcp_m: list | None = None  # where the TCP was at the stop (base frame)
+    backed_off_m: float | None = None  # how far the reaction took the TCP from there
+    gap_after_m: float | None = None  # the fingers' gap after the reaction
+
+    @property
+    def latency_s(self) -> float:
+        """From the first reading over the threshold to the stop (0: stopped at that very reading)."""
+        return self.t_s - self.first_over_s
+
+    def to_json(self) -> dict:
+        return {"phase": self.phase, "t_s": round(self.t_s, 4), "latency_s": round(self.latency_s, 4),
+                "trigger_n": round(self.trigger_n, 2), "peak_n": round(self.peak_n, 2), "reaction": self.reaction,
+                "relieved": self.relieved,
+                "backed_off_mm": None if self.backed_off_m is None else round(1e3 * self.backed_off_m, 1),
+                "gap_after_mm": None if self.gap_after_m is None else round(1e3 * self.gap_after_m, 1)}
+
+
+@dataclass
 class ForceTrace:
     t_s: list[float] = field(default_factory=list)
     delta_n: list[float] = field(default_factory=list)  # ‖f − f_ref‖
     force_n: list[list[float]] = field(default_factory=list)  # f in the sensor frame (3,)
     phase: list[str] = field(default_factory=list)
+    watched: list[bool] = field(default_factory=list)  # the watch was armed for this reading
 
     def peak(self, phase: str | None = None) -> float:
         vals = [d for d, p in zip(self.delta_n, self.phase) if phase is None or p == phase]
         return float(max(vals)) if vals else 0.0
 
+    def unwatched(self, dt: float) -> tuple[float, float]:
+        """(seconds, largest |Δf|) not watched: readings taken while the watch was not armed, and control periods
+        with no reading at all (a gap of more than 1.5 periods between readings; the reading after the gap counts
+        as unwatched, it is the first look at what happened in it)."""
+        t = np.asarray(self.t_s)
+        d = np.asarray(self.delta_n)
+        blind = ~np.asarray(self.watched, bool) if len(t) else np.zeros(0, bool)
+        seconds = float(blind.sum() * dt)
+        if len(t) > 1:
+            gaps = np.diff(t) - dt
+            late = gaps > 0.5 * dt
+            seconds += float(gaps[late].sum())
+            blind[1:] |= late
+        return seconds, float(d[blind].max()) if blind.any() else 0.0
+
 
 class ForceMonitor:
-    """Watches the wrist F/T sensor of a :class:`~pipeline.sim.robot.UR5Robot` for collisions."""
+    """The always-on watch of the wrist F/T sensor of a :class:`~pipeline.sim.robot.UR5Robot` (see the module)."""
 
-    def __init__(self, robot, threshold_n: float = COLLISION_THRESHOLD_N, clock=None, confirm: int = 3):
+    def __init__(self, robot, threshold_n: float = COLLISION_THRESHOLD_N, clock=None, confirm: int = 3,
+                 hard_limit_n: float = HARD_LIMIT_N):
         if threshold_n <= 0:
             raise ValueError(f"threshold_n must be positive, got {threshold_n}")
+        if hard_limit_n < threshold_n:
+            raise ValueError(f"hard_limit_n ({hard_limit_n}) must not be below threshold_n ({threshold_n})")
         self.robot = robot
         self.threshold_n = float(threshold_n)
+        self.hard_limit_n = float(hard_limit_n)
         self.clock = clock or (lambda: 0.0)
         self.f_ref = np.zeros(3)
         self.trace = ForceTrace()
+        self.stops: list[Stop] = []
         self.phase = "idle"
-        self.tripped: str | None = None  # phase in which the threshold was crossed
+        self.tripped: str | None = None  # phase of the first stop since new_log()
+        self.hit = False  # latched by a stop; cleared by a reaction that relieves the contact
+        self.armed = True
         self.last_delta_n = 0.0
         self.last_force_n = np.zeros(3)
-        # A collision is a threshold crossing in ``confirm`` consecutive readings (3 at 120 Hz: 25 ms, about
-        # three samples of an FT-300s at 100 Hz). The simulator's rigid contacts produce impulses of 10-15 N
-        # lasting one or two control periods when gear teeth or a chamfer engage (measured); a real
-        # collision, with the arm still pushing, keeps rising until the arm stops (tests/reproduction).
+        # 3 readings at 120 Hz: 25 ms, about three samples of an FT-300s at 100 Hz.
         self.confirm = max(1, int(confirm))
         self._over = 0
+        self._first_over = 0.0
+        self._reacting = False
+        self._reacting_to = 0
+        self._relief = 0.0
+        old = getattr(robot, "force_watch", None)  # one watch per robot: a new controller replaces the old one's
+        if old is not None:
+            old.detach()
+        robot.force_watch = self
+        robot.add_control_hook(self._on_period)
 
-    def rebase(self, phase: str | None = None) -> None:
-        """Tare the sensor on the present load (payload included) and measure changes from here."""
-        self.robot.tare()
-        self.f_ref = external_force(self.robot)
-        self._over = 0
-        if phase is not None:
-            self.phase = phase
+    def detach(self) -> None:
+        self.robot.remove_control_hook(self._on_period)
+
+    def new_log(self) -> None:
+        """A fresh trace and list of stops (per procedure)."""
+        self.trace, self.stops, self.tripped = ForceTrace(), [], None
 
     def set_phase(self, phase: str) -> None:
         self.phase = phase
 
-    def read(self) -> np.ndarray:
-        """Force (3,) in the sensor frame now, logged."""
+    # ------------------------------------------------------------------ every control period
+    def _on_period(self) -> None:
         f = external_force(self.robot)
         d = float(np.linalg.norm(f - self.f_ref))
         self.last_force_n, self.last_delta_n = f, d
+        t = float(self.clock())
         tr = self.trace
-        tr.t_s.append(float(self.clock()))
+        tr.t_s.append(t)
         tr.delta_n.append(d)
         tr.force_n.append(f.tolist())
         tr.phase.append(self.phase)
-        return f
+        tr.watched.append(self.armed)
+        if not self.armed:
+            return
+        if self.hit:  # stopped: the contact's peak, until the reaction relieves it
+            self.stops[-1].peak_n = max(self.stops[-1].peak_n, d)
+            return
+        base, phase = 0.0, self.phase
+        if self._reacting:  # backing off relieves the contact: only worse than at the stop, or a new contact
+            # after it was relieved, stops a reaction's move (a rigid contact's readings swing by more than 10 N)
+            self.stops[-1].peak_n = max(self.stops[-1].peak_n, d)
+            self._relief = min(self._relief, d)
+            base, phase = max(self._relief, self.stops[self._reacting_to].trigger_n), "reaction"
+        if d > base + self.threshold_n:
+            if self._over == 0:
+                self._first_over = t
+            self._over += 1
+        else:
+            self._over = 0
+        if d > base + self.hard_limit_n or self._over >= self.confirm:
+            self._stop(d, t, phase)
 
+    def _stop(self, d: float, t: float, phase: str) -> None:
+        """Stop the arm where it is and the fingers where they are, now; latch ``hit``."""
+        self.robot.command_joints(self.robot.joint_positions())
+        self.robot.hold_fingers()
+        self.hit = True
+        self._over = 0
+        self.stops.append(Stop(phase, t, self._first_over, d, d, tcp_m=self.robot.fk()[:3, 3].tolist()))
+        if self.tripped is None:
+            self.tripped = phase
+
+    # ------------------------------------------------------------------ used by the controller
     def check(self) -> bool:
-        """Read once; True (and ``tripped`` set) once the change has exceeded the threshold ``confirm`` times
-        in a row."""
-        self.read()
-        self._over = self._over + 1 if self.last_delta_n > self.threshold_n else 0
-        hit = self._over >= self.confirm
-        if hit and self.tripped is None:
-            self.tripped = self.phase
-        return hit
+        """True while a stop is latched (the readings are taken by the control hook, every period)."""
+        return self.hit
+
+    def rebase(self, phase: str | None = None) -> bool:
+        """Tare the sensor on the present load (payload included) and measure changes from here. Refused while the
+        change exceeds the threshold (a tare would hide a contact): that is a stop, and False is returned."""
+        if phase is not None:
+            self.phase = phase
+        if self.hit:
+            return False
+        if self.armed and self.last_delta_n > self.threshold_n:
+            self._first_over = float(self.clock())
+            self._stop(self.last_delta_n, self._first_over, self.phase)
+            return False
+        self.robot.tare()
+        self.f_ref = external_force(self.robot)
+        self.last_delta_n, self.last_force_n = 0.0, self.f_ref
+        self._over = 0
+        return True
+
+    def begin_reaction(self) -> None:
+        """Allow the moves of a reaction: the latch is lifted, and a move that raises the change by more than the
+        threshold above its lowest since now stops again."""
+        if not self._reacting:
+            self._reacting_to = len(self.stops) - 1  # the stop this reaction answers
+        self.hit, self._reacting, self._relief, self._over = False, True, self.last_delta_n, 0
+
+    def end_reaction(self, what: str) -> bool:
+        """End of the reaction: True if the contact is relieved (|Δf| within the threshold of the reference); else
+        the stop stays latched and no motion runs until someone clears the cell."""
+        self._reacting = False
+        relieved = self.last_delta_n <= self.threshold_n
+        for k, st in enumerate(self.stops[max(0, self._reacting_to):]):  # the stop answered, and any during it
+            st.reaction, st.relieved = (what if k == 0 else "during the reaction to the stop before"), relieved
+            st.backed_off_m = float(np.linalg.norm(self.robot.fk()[:3, 3] - np.asarray(st.tcp_m)))
+            st.gap_after_m = self.robot.finger_gap_m()
+        self.hit = not relieved
+        self._over = 0
+        return relieved
 
     def force_base(self) -> np.ndarray:
         """The last force change f − f_ref (3,) expressed in the robot base frame."""

@@ -156,3 +156,129 @@ class Interference:
             state["k"] = k + 1
 
         cell.add_frame_hook(hook)
+
+
+MOVING_PHASES = ("approach", "descend", "lift", "transport", "align", "retreat", "home")
+STILL_PHASES = ("close", "insert", "release", "settle", "press")
+SAFETY_PHASES = MOVING_PHASES + STILL_PHASES
+
+
+class ObstacleAt:
+    """An obstacle that appears once, in a given phase of the execution (the safety bench and its tests).
+
+    * a phase that moves the arm (``MOVING_PHASES``): a fixed 4 cm box appears ahead of the gripper on its way,
+      ``gap_m`` clear of the arm and the part it holds, once the TCP has moved ``after_m`` in that phase;
+    * a phase where the arm stands still or creeps (``STILL_PHASES``): a person's fingertip (a 2 cm cube of
+      0.1 kg, pulled by a force-limited constraint, at most ``push_n``) comes from beside the gripper at
+      ``finger_speed_m_s`` and pushes a finger until it is ``press_in_m`` past where it first touched; it is
+      withdrawn ``finger_s`` after the touch. At the release it waits, still, 3 mm beside the finger, where the
+      opening finger goes.
+
+    A control hook of the robot places it (every control period), so it appears whatever loop is running.
+    ``at(phase, executor)`` is the executor's event hook; ``placed`` tells when and where it appeared."""
+
+    def __init__(self, cell: Cell, phase: str, procedure: int = 0, after_m: float = 0.005, gap_m: float = 0.01,
+                 push_n: float = 40.0, finger_speed_m_s: float = 0.05, press_in_m: float = 0.005,
+                 finger_s: float = 1.0, rng=None):
+        if phase not in SAFETY_PHASES:
+            raise ValueError(f"unknown phase {phase!r}; valid: {', '.join(SAFETY_PHASES)}")
+        self.cell, self.phase, self.procedure = cell, phase, procedure
+        self.after_m, self.gap_m, self.push_n = after_m, gap_m, push_n
+        self.finger_speed_m_s, self.press_in_m, self.finger_s = finger_speed_m_s, press_in_m, finger_s
+        self._speed = finger_speed_m_s
+        self.rng = rng or np.random.default_rng(0)
+        self.placed: dict | None = None
+        self.body: int | None = None
+        self._ex = None
+        self._start: np.ndarray | None = None
+        self._last: np.ndarray | None = None
+        self._finger: dict | None = None
+        cell.robot.add_control_hook(self._tick)
+
+    def at(self, phase: str, executor) -> None:
+        self._ex = executor
+
+    def _tcp(self) -> np.ndarray:
+        return self.cell.robot.T_world_tcp()
+
+    def _tick(self) -> None:
+        ex = self._ex
+        if ex is None or ex.current != self.procedure:
+            return
+        if self._finger is not None:
+            self._push()
+            return
+        if self.placed is not None or ex.monitor.phase != self.phase:
+            self._start = None
+            return
+        T = self._tcp()
+        if self._start is None:
+            self._start, self._last = T[:3, 3].copy(), T[:3, 3].copy()
+            if self.phase in STILL_PHASES:
+                self._place_finger(T)
+            return
+        v = T[:3, 3] - self._last
+        self._last = T[:3, 3].copy()
+        if np.linalg.norm(T[:3, 3] - self._start) >= self.after_m and np.linalg.norm(v) > 1e-6:
+            self._place_box(T, v / np.linalg.norm(v))
+
+    def _clear(self, body: int, gap: float) -> bool:
+        c = self.cell.client
+        others = [self.cell.robot.body, *self.cell.bodies.values()]
+        return not any(p.getClosestPoints(body, o, gap, physicsClientId=c) for o in others)
+
+    def _place_box(self, T_tcp: np.ndarray, ahead: np.ndarray) -> None:
+        c, half = self.cell.client, 0.02
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.3, 0.3, 0.3, 1],
+                                  physicsClientId=c)
+        self.body = p.createMultiBody(0, col, vis, T_tcp[:3, 3].tolist(), physicsClientId=c)
+        for s in np.arange(0.0, 0.3, 0.0025):  # the nearest place ahead that is gap_m clear of everything
+            pos = T_tcp[:3, 3] + s * ahead
+            p.resetBasePositionAndOrientation(self.body, pos.tolist(), [0, 0, 0, 1], physicsClientId=c)
+            if pos[2] > half and self._clear(self.body, self.gap_m):
+                break
+            if pos[2] <= half:  # the way leads into the table: stand the box on it, ahead
+                pos[2] = half + 1e-4
+        self.placed = {"phase": self.phase, "kind": "box", "t_s": round(self.cell.t_s, 4),
+                       "at": np.round(pos, 4).tolist(), "ahead": np.round(ahead, 3).tolist()}
+
+    def _place_finger(self, T_tcp: np.ndarray) -> None:
+        """The fingertip starts 2 cm beside the gripper's finger, level with the TCP, and comes along Y_tcp."""
+        c, half = self.cell.client, 0.01
+        side = T_tcp[:3, 1] * (1.0 if self.rng.random() < 0.5 else -1.0)
+        gap = self.cell.robot.finger_gap_m()
+        # the finger's outer face is 18 mm out from its joint; at the release the fingertip waits 3 mm beside it,
+        # where the opening finger goes (opening into an obstacle), else it comes from 1 cm away
+        clear = 0.003 if self.phase == "release" else 0.01
+        if self.phase == "release":
+            self._speed = 0.0
+        pos = T_tcp[:3, 3] + side * (0.5 * gap + 0.018 + half + clear)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.85, 0.65, 0.55, 1],
+                                  physicsClientId=c)
+        self.body = p.createMultiBody(0.1, col, vis, pos.tolist(), physicsClientId=c)
+        cid = p.createConstraint(self.body, -1, -1, -1, p.JOINT_POINT2POINT, [0, 0, 0], [0, 0, 0], pos.tolist(),
+                                 physicsClientId=c)
+        p.changeConstraint(cid, pos.tolist(), maxForce=self.push_n, physicsClientId=c)
+        self._finger = {"cid": cid, "target": pos.copy(), "dir": -side, "touched": None}
+        self.placed = {"phase": self.phase, "kind": "finger", "t_s": round(self.cell.t_s, 4),
+                       "at": np.round(pos, 4).tolist(), "ahead": np.round(-side, 3).tolist()}
+
+    def _push(self) -> None:
+        f, c = self._finger, self.cell.client
+        pos = np.asarray(p.getBasePositionAndOrientation(self.body, physicsClientId=c)[0])
+        if f["touched"] is None and p.getContactPoints(self.body, self.cell.robot.body, physicsClientId=c):
+            f["touched"], f["t_touch"] = pos.copy(), self.cell.t_s
+        if f["touched"] is not None and self.cell.t_s - f["t_touch"] > self.finger_s:  # the person withdraws
+            p.removeConstraint(f["cid"], physicsClientId=c)
+            p.removeBody(self.body, physicsClientId=c)
+            self._finger, self.body = None, None
+            return
+        v = self._speed * self.cell.robot.dt
+        if f["touched"] is not None:
+            limit = f["touched"] + self.press_in_m * f["dir"] * (self._speed > 0)
+            f["target"] = f["target"] + np.clip(limit - f["target"], -v, v)
+        else:
+            f["target"] = f["target"] + v * f["dir"]
+        p.changeConstraint(f["cid"], f["target"].tolist(), maxForce=self.push_n, physicsClientId=c)

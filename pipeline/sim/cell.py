@@ -156,10 +156,14 @@ class Cell:
         self._hooks.remove(hook)
 
     def step(self, n: int = 1) -> None:
-        """Advance physics by ``n`` steps, calling the frame hooks whenever a camera period ends."""
+        """Advance physics by ``n`` steps, calling the robot's control hooks whenever a control period ends and the
+        frame hooks whenever a camera period ends."""
+        robot = getattr(self, "robot", None)
         for _ in range(n):
             p.stepSimulation(physicsClientId=self.client)
             self.physics_steps += 1
+            if robot is not None and self.physics_steps % robot.substeps == 0:
+                robot.end_of_period()  # the control hooks (the wrist F/T watch), whoever steps the world
             if self.physics_steps % self._steps_per_frame == 0:
                 for hook in list(self._hooks):
                     hook(self)

@@ -133,12 +133,34 @@ class UR5Robot:
         p.enableJointForceTorqueSensor(self.body, self.ft_joint, True, physicsClientId=client)
         self._payload: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._finger_target = self.spec.finger_stroke_m
+        self._finger_force = self.cfg.grip_force_n
+        # Called at the end of every control period, however the world is stepped (a motion, a wait for the
+        # fingers, the cell's own stepping): the wrist sensor streams whatever the controller is doing.
+        self._control_hooks: list[Callable[[], None]] = []
+        self._own_steps = 0
+        self.force_watch = None  # the controller's F/T watch, if one is attached (pipeline.reproduction.safety)
         self.reset_joints(np.asarray(self.cfg.q_home), finger_gap_m=2 * self.spec.finger_stroke_m)
 
     # ------------------------------------------------------------------ state and kinematics
     def _step_physics(self, n: int) -> None:
         for _ in range(n):
             p.stepSimulation(physicsClientId=self.client)
+            self._own_steps += 1
+            if self._own_steps % self.substeps == 0:
+                self.end_of_period()
+
+    def add_control_hook(self, hook: Callable[[], None]) -> None:
+        """Call ``hook()`` at the end of every control period (the F/T watch: ``ForceMonitor``)."""
+        self._control_hooks.append(hook)
+
+    def remove_control_hook(self, hook: Callable[[], None]) -> None:
+        if hook in self._control_hooks:
+            self._control_hooks.remove(hook)
+
+    def end_of_period(self) -> None:
+        """A control period has ended: the control hooks run (the stepper calls this, never a caller)."""
+        for hook in list(self._control_hooks):
+            hook()
 
     def joint_positions(self) -> np.ndarray:
         """Measured arm joint angles (6,), radians."""
@@ -301,37 +323,66 @@ class UR5Robot:
         """Distance between the pads' inner faces, metres (0 closed … 0.14 open)."""
         return float(sum(s[0] for s in p.getJointStates(self.body, self.finger_joints, physicsClientId=self.client)))
 
-    def _wait_fingers(self, timeout_s: float, done: Callable[[], bool]) -> None:
+    def _wait_fingers(self, timeout_s: float, done: Callable[[], bool],
+                      stop_if: Callable[[], bool] | None = None) -> bool:
+        """Step until ``done()``, the fingers stop (blocked), or ``stop_if()``; False if stop_if ended it (the
+        fingers are then held where they are)."""
         still = 0
         for k in range(max(1, math.ceil(timeout_s / self.dt))):
             self.step_control()
+            if stop_if is not None and stop_if():
+                self.hold_fingers()
+                return False
             v = max(abs(s[1]) for s in p.getJointStates(self.body, self.finger_joints, physicsClientId=self.client))
             still = still + 1 if v < 1e-3 and k >= 3 else 0  # stopped for 20 ms: blocked by a part
             if done() or still >= max(3, round(0.02 / self.dt)):
-                return
+                return True
+        return True
 
-    def open(self, width_m: float | None = None, timeout_s: float = 1.5) -> float:
-        """Open to ``width_m`` (default: fully, 140 mm), blocking; returns the reached gap."""
+    def hold_fingers(self) -> None:
+        """Stop the fingers where they are (each one's measured position becomes its target, same force)."""
+        gap = self.finger_gap_m()
+        self._finger_target = 0.5 * gap
+        self._command_fingers(self._finger_target, self._finger_force)
+
+    def open(self, width_m: float | None = None, timeout_s: float = 1.5, force_n: float | None = None,
+             stop_if: Callable[[], bool] | None = None) -> float:
+        """Open to ``width_m`` (default: fully, 140 mm), blocking; returns the reached gap.
+
+        ``force_n``: the most each finger pushes while opening (default: the grip force, as a 2F gripper's one
+        force setting limits both directions); a finger opening into something stalls at that force.
+        ``stop_if()`` is polled every control period: when it returns True the fingers stop where they are."""
         target = self.spec.finger_stroke_m if width_m is None else float(np.clip(width_m / 2, 0,
                                                                                  self.spec.finger_stroke_m))
-        self._finger_target = target
-        self._command_fingers(target, self.spec.finger_effort_n)
-        self._wait_fingers(timeout_s, lambda: abs(self.finger_gap_m() - 2 * target) < 5e-4)
+        force = self.cfg.grip_force_n if force_n is None else float(force_n)
+        if not 0 < force <= self.spec.finger_effort_n:
+            raise ValueError(f"force_n must be in (0, {self.spec.finger_effort_n}] N, got {force}")
+        self._finger_target, self._finger_force = target, force
+        self._command_fingers(target, force)
+        self._wait_fingers(timeout_s, lambda: abs(self.finger_gap_m() - 2 * target) < 5e-4, stop_if)
         return self.finger_gap_m()
 
-    def close(self, force_limit_n: float | None = None, timeout_s: float = 1.5) -> bool:
+    def close(self, force_limit_n: float | None = None, timeout_s: float = 1.5,
+              stop_if: Callable[[], bool] | None = None) -> bool:
         """Close with a squeeze force per finger of ``force_limit_n`` (N), blocking until the fingers stop.
 
         Returns True if something is held: the pads stopped more than ``hold_min_gap_m`` apart.
         The force stays applied (the motor keeps pushing towards closed) until :meth:`open`.
+        ``stop_if()`` is polled every control period: when it returns True the fingers stop where they are
+        and False is returned.
         """
         force = self.cfg.grip_force_n if force_limit_n is None else float(force_limit_n)
         if not 0 < force <= self.spec.finger_effort_n:
             raise ValueError(f"force_limit_n must be in (0, {self.spec.finger_effort_n}] N, got {force}")
-        self._finger_target = 0.0
+        self._finger_target, self._finger_force = 0.0, force
         self._command_fingers(0.0, force)
-        self._wait_fingers(timeout_s, lambda: self.finger_gap_m() < 1e-4)
-        self.step_control(max(1, round(0.05 / self.dt)))  # let the pads' contact settle (impact overshoot)
+        if not self._wait_fingers(timeout_s, lambda: self.finger_gap_m() < 1e-4, stop_if):
+            return False
+        for _ in range(max(1, round(0.05 / self.dt))):  # let the pads' contact settle (impact overshoot)
+            self.step_control()
+            if stop_if is not None and stop_if():
+                self.hold_fingers()
+                return False
         return self.finger_gap_m() > self.cfg.hold_min_gap_m
 
     # ------------------------------------------------------------------ wrist force/torque sensor
