@@ -1,6 +1,7 @@
 """Safety benchmark: an obstacle in each phase of a procedure, stopped by the force watch, and the run goes on.
 
     $ python cli.py bench safety --json runs/bench/safety.json            # 12 phases x 8 seeds
+    $ SAFETY_BENCH_SEEDS=3 python cli.py bench safety --json runs/bench/safety_3.json   # 3 seeds per phase
 
 Protocol: the default demonstration's learned skill (the execute bench's, cached), on general layouts of seeds
 8000 + 10·phase + k (never used while developing); in its first procedure an obstacle appears in one phase
@@ -13,13 +14,14 @@ whether a part that ended within the success tolerance was reported failed (must
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 import numpy as np
 
 from pipeline.reproduction.scenarios import SAFETY_PHASES
 
-SEEDS = 8
+SEEDS = int(os.environ.get("SAFETY_BENCH_SEEDS", 8))  # seeds per phase (a smaller run: SAFETY_BENCH_SEEDS=2)
 SEED0 = 8000
 HARD_LIMIT_N = 15.0
 

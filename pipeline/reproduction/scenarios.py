@@ -172,7 +172,7 @@ class ObstacleAt:
       0.1 kg, pulled by a force-limited constraint, at most ``push_n``) comes from beside the gripper at
       ``finger_speed_m_s`` and pushes a finger until it is ``press_in_m`` past where it first touched; it is
       withdrawn ``finger_s`` after the touch. At the release it waits, still, 3 mm beside the finger, where the
-      opening finger goes.
+      opening finger goes; at the close a 6 mm fingertip waits 1 mm inside a pad, in the way of the closing pad.
 
     A control hook of the robot places it (every control period), so it appears whatever loop is running.
     ``at(phase, executor)`` is the executor's event hook; ``placed`` tells when and where it appeared."""
@@ -251,9 +251,12 @@ class ObstacleAt:
         # the finger's outer face is 18 mm out from its joint; at the release the fingertip waits 3 mm beside it,
         # where the opening finger goes (opening into an obstacle), else it comes from 1 cm away
         clear = 0.003 if self.phase == "release" else 0.01
-        if self.phase == "release":
+        if self.phase in ("release", "close"):
             self._speed = 0.0
         pos = T_tcp[:3, 3] + side * (0.5 * gap + 0.018 + half + clear)
+        if self.phase == "close":  # something small in the way of the closing pad, 1 mm inside it, still
+            half = 0.003
+            pos = T_tcp[:3, 3] + side * (0.5 * gap - 0.001 - half)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.85, 0.65, 0.55, 1],
                                   physicsClientId=c)

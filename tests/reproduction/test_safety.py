@@ -4,8 +4,6 @@ on; what the camera then sees decides the outcome (a part seated is mounted). Th
 tracker on rendered RGB-D) makes every decision here, not ground truth. ``python cli.py bench safety`` runs the
 same cases over 8 seeds each and writes the figures."""
 
-import math
-
 import numpy as np
 import pytest
 from gt_helpers import GroundTruthObserver, synthetic_skill
@@ -58,7 +56,6 @@ def test_the_debounce_never_holds_a_reaction_past_15N():
     try:
         mon = ForceMonitor(c.robot, clock=lambda: c.t_s)
         seq = iter([0.0, 11.0, 12.0, 0.0, 11.0, 12.0, 13.0, 16.0])
-        mon.robot.add_control_hook(lambda: None)
         import pipeline.reproduction.safety as S
 
         real = S.external_force
@@ -83,5 +80,57 @@ def test_the_debounce_never_holds_a_reaction_past_15N():
             assert not mon.rebase("transport") and mon.hit  # a tare would hide 12 N of contact
         finally:
             S.external_force = real
+    finally:
+        c.close()
+
+
+def _camera_case(phase: str, seed: int = 0) -> dict:
+    from pipeline.bench.safety import run_phase_case
+
+    return run_phase_case(synthetic_skill(["gear0"]), phase, seed, procedures=1)
+
+
+FAST = ("close", "transport", "insert", "release")
+
+
+@pytest.mark.parametrize("phase", [p if p in FAST else pytest.param(p, marks=pytest.mark.slow) for p in SAFETY_PHASES
+                                   if p not in ("home", "press")])
+def test_an_obstacle_in_each_phase_is_stopped_and_the_run_goes_on(phase):
+    """A box ahead of the moving gripper, or a person's fingertip pushing a finger where the arm stands still (at the
+    release: waiting where the opening finger goes): the watch stops the arm at the reading that confirms the contact
+    (never a debounced reading past 15 N), the gripper lets go of a held part, the arm backs off, nothing stays
+    latched, no control period goes unread, and a part the camera sees seated is not reported failed."""
+    r = _camera_case(phase)
+    assert r["obstacle"] is not None, r
+    st = r["stop"]
+    assert r["stopped"], r["procedures"]
+    dt = 1.0 / 120.0
+    assert st["latency_s"] <= 2 * dt + 1e-9  # three readings over 10 N at most
+    assert st["trigger_n"] <= 15.0 or st["latency_s"] == 0.0  # past 15 N only at the very first reading
+    assert r["opened"] and r["backed_off"], st
+    assert r["continued"], r["procedures"]
+    assert r["unwatched_s"] == 0.0 and r["unwatched_peak_n"] == 0.0
+    assert r["seated_reported_failed"] == 0, r["procedures"]
+
+
+def test_opening_into_a_fingertip_at_the_release_leaves_the_seated_part_mounted():
+    """The reported failure: the fingers opened into something at the release and the wrist force built up
+    unobserved. Now the opening is force-limited and watched: it stops, the arm backs off along the approach axis
+    without opening further, and the camera, seeing the part seated, has it mounted: "seated; contact during
+    release, handled"."""
+    r = _camera_case("release")
+    (proc,) = r["procedures"]
+    assert r["stop"] is not None and "back along the approach axis" in r["stop"]["reaction"]
+    if proc["within_tolerance"]:
+        assert proc["status"] == "released" and proc["handled"] == "seated; contact during release, handled", proc
+
+
+def test_a_new_executor_replaces_the_old_watch():
+    c = _tiny_cell()
+    try:
+        a = Executor(c, GroundTruthObserver(c), synthetic_skill(["shaft1"]), ExecConfig())
+        b = Executor(c, GroundTruthObserver(c), synthetic_skill(["shaft1"]), ExecConfig())
+        c.step(2)
+        assert len(b.monitor.trace.t_s) == 1 and len(a.monitor.trace.t_s) == 0
     finally:
         c.close()
