@@ -59,7 +59,14 @@ def _case(job: tuple) -> dict:
     (c,) = rep.cases
     return {"mode": mode, "scenario": scenario, "seed": c.seed, "wall_s": round(c.wall_s, 1),
             "success": [p.success for p in c.procedures], "collision": [p.collision for p in c.procedures],
-            "reasons": [f"{p.target}: {p.reason}" for p in c.procedures if not p.success]}
+            "reasons": [f"{p.target}: {p.reason}" for p in c.procedures if not p.success],
+            # the force watch (safety): unwatched time and force (must be 0), the peak of procedures without a stop
+            # (must stay under the 15 N hard limit), every stop with its latency, parts seated but reported failed
+            "unwatched_s": sum(p.unwatched_s for p in c.procedures),
+            "unwatched_peak_n": max((p.unwatched_peak_n for p in c.procedures), default=0.0),
+            "peak_without_stop_n": max((p.peak_force_n for p in c.procedures if not p.stops), default=0.0),
+            "stops": [{"target": p.target, **st} for p in c.procedures for st in p.stops],
+            "seated_reported_failed": sum(p.within_tolerance and not p.success for p in c.procedures)}
 
 
 def run(seed: int = 0) -> dict:
@@ -89,7 +96,20 @@ def run(seed: int = 0) -> dict:
         result[mode] = {**tot, "success_rate": tot["successes"] / tot["procedures"] if tot["procedures"] else 0.0}
     for k in ("cases", "procedures", "success_rate", "collisions_detected"):
         result[k] = result["closed_loop"][k]
+    result["safety"] = safety_summary(per_case)
     return result
+
+
+def safety_summary(per_case: list[dict]) -> dict:
+    """The force watch over all cases: unwatched time and force (must be 0), the largest |Δf| of a procedure
+    without a stop (must be under 15 N), every stop's latency, and parts seated but reported failed (must be 0)."""
+    stops = [st for c in per_case for st in c.get("stops", [])]
+    return {"unwatched_s": sum(c.get("unwatched_s", 0.0) for c in per_case),
+            "unwatched_peak_n": max((c.get("unwatched_peak_n", 0.0) for c in per_case), default=0.0),
+            "peak_without_stop_n": max((c.get("peak_without_stop_n", 0.0) for c in per_case), default=0.0),
+            "stops": len(stops), "stop_latency_max_s": max((st["latency_s"] for st in stops), default=None),
+            "stop_latencies_s": [st["latency_s"] for st in stops],
+            "seated_reported_failed": sum(c.get("seated_reported_failed", 0) for c in per_case)}
 
 
 def rows(result: dict) -> tuple[list[str], list[list]]:

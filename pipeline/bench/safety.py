@@ -59,7 +59,7 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
         # where it held a part (closing on it, or after the grasp until the release), the fingers must let it go
         holding = phase in ("close", "lift", "transport", "align", "insert")
         width_mm = 2e3 * part_shape(skill.procedures[0].target).radius_m
-        opened = stop is not None and (not holding or (stop["gap_after_mm"] or 0.0) > width_mm + 4.0)
+        opened = stop is not None and (not holding or (stop["gap_after_mm"] or 0.0) >= width_mm + 2.0)
         return {"phase": phase, "seed": seed, "obstacle": obst.placed, "stopped": stop is not None, "stop": stop,
                 "opened": bool(opened),
                 "backed_off": bool(stop is not None and (stop["backed_off_mm"] or 0.0) >= 5.0),

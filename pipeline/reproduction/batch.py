@@ -80,7 +80,10 @@ def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory:
                                   score.position_error_mm, score.tilt_deg, out.collision, out.reaction,
                                   out.duration_s, reason=out.reason, lateral_mm=score.lateral_mm,
                                   height_mm=score.height_mm, insert_status=out.insert_status,
-                                  peak_force_n=out.peak_force_n, slip_mm=out.slip_mm)
+                                  peak_force_n=out.peak_force_n, slip_mm=out.slip_mm,
+                                  stops=[st.to_json() for st in out.stops], handled=out.handled,
+                                  retried=list(out.retried), unwatched_s=out.unwatched_s,
+                                  unwatched_peak_n=out.unwatched_peak_n, within_tolerance=score.success)
             if not rec.success and out.status == "released" and not rec.reason:
                 rec.reason = (f"released but not seated ({score.lateral_mm:.1f} mm lateral, "
                               f"{score.height_mm:+.1f} mm height, {score.tilt_deg:.1f}° tilt)")

@@ -39,6 +39,10 @@ from pipeline.reproduction.motion import COLLISION, OK, Servo
 from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_axis, snap_upright
 from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
 
+# Phases in which the fingers are around or on a part (at the pick, engaged on its shaft, pressing it): a reaction
+# backs off back along the approach axis there, as a move across it would drag the fingers into the part (see _react)
+AXIAL_PHASES = ("open", "close", "insert", "press", "release")
+
 UP = np.array([0.0, 0.0, 1.0])
 FINGER_REACH_M = 0.03  # how far beyond a held part's radius the fingers and its own error reach sideways
 log = logging.getLogger(__name__)
@@ -79,12 +83,18 @@ class ExecConfig:
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
     gear_release_depth_m: float | None = 0.004  # gears: let go this far below the last contact (None: push home)
     max_dmp_extra_s: float = 2.0
-    # The most each finger pushes while opening (a 2F gripper's force setting limits both directions): a finger
-    # opening into a neighbour stalls at this force, below the watch's threshold plus the hand's other loads.
-    # Opening at the motor's full 125 N into a neighbour built up 160 N on the wrist (tests/reproduction/
-    # test_safety.py, the release case).
-    open_force_n: float = 20.0
+    # The most each finger pushes while opening: a finger opening into a neighbour stalls there with 2 x 5 N (the
+    # linkage couples both fingers' motors), and a stall short of the opening's target is a contact (_open). Opening
+    # at the motor's full 125 N into a neighbour built up 160 N on the wrist (tests/reproduction/test_safety.py,
+    # the release case).
+    open_force_n: float = 5.0
+    # The fingers first close with touch_force_n per finger and the gap is checked against the part's width, then
+    # squeeze with grip_force_n: a finger that meets something else first pushes it with 2 x 5 N (the linkage couples
+    # both fingers' motors), not 2 x 20 N (tests/reproduction/test_safety.py, the close case).
+    touch_force_n: float = 5.0
+    stall_m: float = 0.002  # a finger stopped this far short of where it was sent met something
     backoff_m: float = 0.01  # the reaction's first move, away from the contact (or back along the approach axis)
+    wait_clear_s: float = 5.0  # a reaction that could not relieve the contact stands still this long for it to go
     retries: int = 1  # a part knocked off by a contact and seen standing on the table is picked again this often
     insert: InsertConfig = field(default_factory=InsertConfig)
 
@@ -167,12 +177,24 @@ class Executor:
         stops the fingers there, and the reaction backs off along the approach axis)."""
         gap = self.robot.open(width_m, force_n=self.cfg.open_force_n, stop_if=self.monitor.check)
         self._check(COLLISION if self.monitor.hit else OK, what)
+        want = 2 * self.robot.spec.finger_stroke_m if width_m is None else width_m
+        if gap < want - self.cfg.stall_m:
+            self.monitor.declare_stop()
+            raise ProcedureFailed(f"the fingers met something while opening ({1e3 * gap:.0f} mm of "
+                                  f"{1e3 * want:.0f} mm) during {what}", collision=True)
         return gap
 
-    def _close(self, force_n: float) -> bool:
-        """Close on the part, watched: a finger pushing a neighbour, or the part dragged over the table, is a
-        contact."""
+    def _close(self, force_n: float, width_m: float) -> bool:
+        """Close on a part ``width_m`` wide, watched: first with ``touch_force_n``; fingers stopped wider than the
+        part met something else (a contact: stop, react); then squeeze with ``force_n``."""
         self.monitor.set_phase("close")
+        self.robot.close(self.cfg.touch_force_n, stop_if=self.monitor.check)
+        self._check(COLLISION if self.monitor.hit else OK, "the grasp")
+        gap = self.robot.finger_gap_m()
+        if gap > width_m + 0.006:
+            self.monitor.declare_stop()
+            raise ProcedureFailed(f"the fingers met something before the part (stopped at {1e3 * gap:.0f} mm, "
+                                  f"the part is {1e3 * width_m:.0f} mm)", collision=True)
         held = self.robot.close(force_n, stop_if=self.monitor.check)
         self._check(COLLISION if self.monitor.hit else OK, "the grasp")
         return held
@@ -289,7 +311,7 @@ class Executor:
         """The reaction to a stop of the watch (which already stopped the arm and the fingers in the period of the
         contact): open the gripper (force-limited; not when opening is what met the obstacle), back off
         ``backoff_m`` away from the contact — along the measured push on the tool, or back along the approach
-        axis when the fingers opened into something — then 5 cm up. Every move is watched: one that makes the
+        axis where the fingers are around or on a part (``AXIAL_PHASES``) — then 5 cm up. Every move is watched: one that makes the
         contact worse stops too. Returns what was done."""
         cfg, mon, robot, servo = self.cfg, self.monitor, self.robot, self.servo
         phase = mon.stops[-1].phase if mon.stops else mon.phase
@@ -302,7 +324,7 @@ class Executor:
             mon.begin_reaction()
             gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
             done.append("opened gripper" if not mon.hit else f"opening stopped by a contact at {1e3 * gap:.0f} mm")
-        if opening or np.linalg.norm(push) < 1.0:
+        if phase in AXIAL_PHASES or np.linalg.norm(push) < 1.0:
             away, how = -servo.T_cmd[:3, 2], "back along the approach axis"
         else:
             away, how = push / np.linalg.norm(push), "away from the contact"
@@ -319,6 +341,20 @@ class Executor:
                 gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
                 done.append(f"opened gripper ({1e3 * gap:.0f} mm)" if not mon.hit else
                             f"opening stopped by a contact at {1e3 * gap:.0f} mm")
+        if mon.last_delta_n > mon.threshold_n:
+            # still in contact (a person still pushing, a part still pinned): stand still until it is gone, then up
+            t0, k = self.cell.t_s, 0
+            while mon.last_delta_n > mon.threshold_n and self.cell.t_s - t0 < cfg.wait_clear_s:
+                robot.step_control()
+                k += 1
+            if mon.last_delta_n <= mon.threshold_n:
+                mon.begin_reaction()
+                servo.sync()
+                T = servo.T_cmd.copy()
+                T[:3, 3] += 0.05 * UP
+                st = servo.line(T, 0.05)
+                done.append(f"waited {k * robot.dt:.1f} s for the contact to clear, retreated 5 cm up"
+                            + ("" if st == OK else f" — stopped ({st})"))
         what = ", ".join(done)
         if not mon.end_reaction(what):
             what += f"; still {mon.last_delta_n:.1f} N: the arm stays stopped"
@@ -606,7 +642,7 @@ class Executor:
         T_near[:3, 3] += cfg.final_m * T_b_part[:3, 2]
         self._check(servo.line(T_near, cfg.descend_speed_m_s, settle_s=0.0), "descent to the grasp")
         self._check(servo.line(T_grasp, cfg.final_speed_m_s), "descent to the grasp")
-        held = self._close(cfg.grip_force_n)
+        held = self._close(cfg.grip_force_n, plan.width_m)
         gap = robot.finger_gap_m()
         if not held or abs(gap - plan.width_m) > 0.006:
             raise ProcedureFailed(f"grasp missed {P} (finger gap {gap * 1e3:.1f} mm, "

@@ -6,8 +6,9 @@
 
 ``execute.json`` = ``{"cases": [{"seed", "scenario", "procedures": [{"target", "reference", "success",
 "position_error_mm", "tilt_error_deg", "collision", "reaction", "duration_s", …}]}], "success_rate"}``;
-extra fields (reason, lateral/height error, insertion status, peak force, force plot) follow the
-required ones.
+extra fields (reason, lateral/height error, insertion status, peak force, force plot, the force watch's
+stops with their latency, what a stop led to, retries, and the time and largest force the watch did not
+see) follow the required ones.
 """
 
 from __future__ import annotations
@@ -36,6 +37,12 @@ class ProcedureRecord:
     peak_force_n: float = 0.0
     slip_mm: float | None = None
     force_plot: str | None = None
+    stops: list = field(default_factory=list)  # every stop of the force watch: phase, latency, trigger, peak, reaction
+    handled: str = ""  # how a stop was resolved ("seated; contact during release, handled")
+    retried: list = field(default_factory=list)  # why the procedure was started again
+    unwatched_s: float = 0.0  # time the force watch did not see (0 by construction; the log proves it)
+    unwatched_peak_n: float = 0.0
+    within_tolerance: bool = False  # the part ended within the success tolerance (scoring), whatever was reported
 
     def to_json(self) -> dict:
         r = lambda v, n=3: None if v is None else round(float(v), n)  # noqa: E731
@@ -44,7 +51,10 @@ class ProcedureRecord:
                 "collision": bool(self.collision), "reaction": self.reaction, "duration_s": r(self.duration_s, 2),
                 "reason": self.reason, "lateral_mm": r(self.lateral_mm), "height_mm": r(self.height_mm),
                 "insert_status": self.insert_status, "peak_force_n": r(self.peak_force_n, 2),
-                "in_hand_shift_mm": r(self.slip_mm, 2), "force_plot": self.force_plot}
+                "in_hand_shift_mm": r(self.slip_mm, 2), "force_plot": self.force_plot,
+                "stops": list(self.stops), "handled": self.handled, "retried": list(self.retried),
+                "unwatched_s": r(self.unwatched_s, 4), "unwatched_peak_n": r(self.unwatched_peak_n, 2),
+                "within_tolerance": bool(self.within_tolerance)}
 
 
 @dataclass

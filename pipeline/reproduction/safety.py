@@ -205,6 +205,13 @@ class ForceMonitor:
             self.tripped = phase
 
     # ------------------------------------------------------------------ used by the controller
+    def declare_stop(self, phase: str | None = None) -> None:
+        """A contact the controller found itself (the fingers stalled short of where they were sent): stop and
+        latch as for a force over the threshold."""
+        if not self.hit:
+            self._first_over = float(self.clock())
+            self._stop(self.last_delta_n, self._first_over, phase or self.phase)
+
     def check(self) -> bool:
         """True while a stop is latched (the readings are taken by the control hook, every period)."""
         return self.hit

@@ -158,17 +158,17 @@ class Interference:
         cell.add_frame_hook(hook)
 
 
-MOVING_PHASES = ("approach", "descend", "lift", "transport", "align", "retreat", "home")
-STILL_PHASES = ("close", "insert", "release", "settle", "press")
-SAFETY_PHASES = MOVING_PHASES + STILL_PHASES
+BOX_PHASES = ("approach", "descend", "lift", "transport", "align", "retreat", "home")
+FINGER_PHASES = ("close", "insert", "release", "settle", "press")
+SAFETY_PHASES = BOX_PHASES + FINGER_PHASES
 
 
 class ObstacleAt:
     """An obstacle that appears once, in a given phase of the execution (the safety bench and its tests).
 
-    * a phase that moves the arm (``MOVING_PHASES``): a fixed 4 cm box appears ahead of the gripper on its way,
+    * a phase that moves the arm (``BOX_PHASES``): a fixed 4 cm box appears ahead of the gripper on its way,
       ``gap_m`` clear of the arm and the part it holds, once the TCP has moved ``after_m`` in that phase;
-    * a phase where the arm stands still or creeps (``STILL_PHASES``): a person's fingertip (a 2 cm cube of
+    * a phase where the arm stands still or creeps (``FINGER_PHASES``): a person's fingertip (a 2 cm cube of
       0.1 kg, pulled by a force-limited constraint, at most ``push_n``) comes from beside the gripper at
       ``finger_speed_m_s`` and pushes a finger until it is ``press_in_m`` past where it first touched; it is
       withdrawn ``finger_s`` after the touch. At the release it waits, still, 3 mm beside the finger, where the
@@ -214,7 +214,7 @@ class ObstacleAt:
         T = self._tcp()
         if self._start is None:
             self._start, self._last = T[:3, 3].copy(), T[:3, 3].copy()
-            if self.phase in STILL_PHASES:
+            if self.phase in FINGER_PHASES:
                 self._place_finger(T)
             return
         v = T[:3, 3] - self._last
