@@ -334,6 +334,8 @@ class Executor:
             servo.sync()
             T = servo.T_cmd.copy()
             T[:3, 3] += move
+            # never down into the table: the fingertips stay 5 mm above it (the table top is z = 0 of the base)
+            T[2, 3] = max(T[2, 3], min(servo.T_cmd[2, 3], robot.spec.fingertip_below_tcp_m + 0.005))
             st = servo.line(T, speed)
             done.append(label if st == OK else f"{label} — stopped ({st})")
             if not opening and st == OK and robot.finger_gap_m() < 2 * robot.spec.finger_stroke_m - 0.002:

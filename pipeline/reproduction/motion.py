@@ -43,6 +43,7 @@ class Servo:
         """Take the measured joints as the command (after a motion done elsewhere)."""
         self.q_cmd = self.robot.joint_positions()
         self.T_cmd = self.robot.fk(self.q_cmd)
+        self.goal = self.T_cmd  # where the motion in progress ends (T_base_tcp)
 
     def T_measured(self) -> np.ndarray:
         return self.robot.fk()
@@ -76,6 +77,7 @@ class Servo:
         """Straight line (position) + slerp (orientation) from the last command to ``T_goal``, min-jerk timing."""
         T0 = self.T_cmd.copy()
         T_goal = np.asarray(T_goal, float)
+        self.goal = T_goal
         dist = float(np.linalg.norm(T_goal[:3, 3] - T0[:3, 3]))
         ang = float(G.rotation_distance(T0[:3, :3], T_goal[:3, :3]))
         # A minimum-jerk profile peaks at 1.875× the mean speed.
@@ -98,6 +100,7 @@ class Servo:
         """Joint-space minimum-jerk motion to a pose (for long transfers high above the table)."""
         if self.monitor.hit:
             return COLLISION
+        self.goal = np.asarray(T_goal, float)
         q1 = self.robot.ik(T_goal, self.q_cmd)
         if q1 is None:
             return IK_FAILED

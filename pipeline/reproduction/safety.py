@@ -146,6 +146,8 @@ class ForceMonitor:
         self._reacting = False
         self._reacting_to = 0
         self._relief = 0.0
+        self._q_now: np.ndarray | None = None  # the measured joints at the last reading
+        self._q_before: np.ndarray | None = None  # … and one control period before it
         old = getattr(robot, "force_watch", None)  # one watch per robot: a new controller replaces the old one's
         if old is not None:
             old.detach()
@@ -164,6 +166,8 @@ class ForceMonitor:
 
     # ------------------------------------------------------------------ every control period
     def _on_period(self) -> None:
+        q = self.robot.joint_positions()
+        self._q_before, self._q_now = (q if self._q_now is None else self._q_now), q
         f = external_force(self.robot)
         d = float(np.linalg.norm(f - self.f_ref))
         self.last_force_n, self.last_delta_n = f, d
@@ -195,8 +199,10 @@ class ForceMonitor:
             self._stop(d, t, phase)
 
     def _stop(self, d: float, t: float, phase: str) -> None:
-        """Stop the arm where it is and the fingers where they are, now; latch ``hit``."""
-        self.robot.command_joints(self.robot.joint_positions())
+        """Stop the arm and the fingers, now; latch ``hit``. The arm is sent back to where it was one period
+        before (at most a millimetre or so at the speeds here): held where the contact is, a stiff position-
+        controlled arm goes on pressing into it."""
+        self.robot.command_joints(self.robot.joint_positions() if self._q_before is None else self._q_before)
         self.robot.hold_fingers()
         self.hit = True
         self._over = 0

@@ -220,26 +220,45 @@ class ObstacleAt:
         v = T[:3, 3] - self._last
         self._last = T[:3, 3].copy()
         if np.linalg.norm(T[:3, 3] - self._start) >= self.after_m and np.linalg.norm(v) > 1e-6:
-            self._place_box(T, v / np.linalg.norm(v))
+            # towards where the motion in progress ends (the servo's goal), else along the way it goes now
+            goal = getattr(ex.servo, "goal", None)
+            to_goal = None if goal is None else (self.cell.robot.T_world_base @ goal)[:3, 3] - T[:3, 3]
+            if to_goal is not None and np.linalg.norm(to_goal) > 0.02:
+                self._place_box(T, to_goal / np.linalg.norm(to_goal), float(np.linalg.norm(to_goal)))
+            else:
+                self._place_box(T, v / np.linalg.norm(v), 0.3)
 
     def _clear(self, body: int, gap: float) -> bool:
         c = self.cell.client
         others = [self.cell.robot.body, *self.cell.bodies.values()]
         return not any(p.getClosestPoints(body, o, gap, physicsClientId=c) for o in others)
 
-    def _place_box(self, T_tcp: np.ndarray, ahead: np.ndarray) -> None:
+    def _inside_gripper(self, pos: np.ndarray, margin: float) -> bool:
+        """``pos`` within the bounding box of the gripper (grown by ``margin``): between the open fingers."""
+        r, c = self.cell.robot, self.cell.client
+        boxes = np.array([p.getAABB(r.body, link, physicsClientId=c) for link in r.gripper_links])
+        lo, hi = boxes[:, 0].min(axis=0) - margin, boxes[:, 1].max(axis=0) + margin
+        return bool(np.all(pos > lo) and np.all(pos < hi))
+
+    def _place_box(self, T_tcp: np.ndarray, ahead: np.ndarray, reach_m: float) -> None:
+        """The nearest place ahead (within ``reach_m``, the rest of the motion) that is ``gap_m`` clear of everything
+        and outside the gripper's envelope. Going up, the wrist leads: the box stands 6 cm to the side of the wrist,
+        over the gripper's wide top, where the wrist sensor feels it (a contact on the arm's own links is for the
+        robot's joint-torque stop, not this watch)."""
         c, half = self.cell.client, 0.02
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.3, 0.3, 0.3, 1],
                                   physicsClientId=c)
-        self.body = p.createMultiBody(0, col, vis, T_tcp[:3, 3].tolist(), physicsClientId=c)
-        for s in np.arange(0.0, 0.3, 0.0025):  # the nearest place ahead that is gap_m clear of everything
-            pos = T_tcp[:3, 3] + s * ahead
-            p.resetBasePositionAndOrientation(self.body, pos.tolist(), [0, 0, 0, 1], physicsClientId=c)
-            if pos[2] > half and self._clear(self.body, self.gap_m):
-                break
+        side = 0.06 * T_tcp[:3, 1] if ahead[2] > 0.7 else np.zeros(3)
+        self.body = p.createMultiBody(0, col, vis, (T_tcp[:3, 3] + side).tolist(), physicsClientId=c)
+        pos = T_tcp[:3, 3] + side
+        for s in np.arange(0.0, max(reach_m, 0.05), 0.0025):
+            pos = T_tcp[:3, 3] + side + s * ahead
             if pos[2] <= half:  # the way leads into the table: stand the box on it, ahead
                 pos[2] = half + 1e-4
+            p.resetBasePositionAndOrientation(self.body, pos.tolist(), [0, 0, 0, 1], physicsClientId=c)
+            if self._clear(self.body, self.gap_m) and not self._inside_gripper(pos, half):
+                break
         self.placed = {"phase": self.phase, "kind": "box", "t_s": round(self.cell.t_s, 4),
                        "at": np.round(pos, 4).tolist(), "ahead": np.round(ahead, 3).tolist()}
 

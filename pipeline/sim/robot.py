@@ -360,6 +360,8 @@ class UR5Robot:
         self._finger_target, self._finger_force = target, force
         self._command_fingers(target, force)
         self._wait_fingers(timeout_s, lambda: abs(self.finger_gap_m() - 2 * target) < 5e-4, stop_if)
+        if self.finger_gap_m() < 2 * target - 0.002:
+            self.hold_fingers()  # stalled against something: hold there instead of pushing on (as a 2F reports it)
         return self.finger_gap_m()
 
     def close(self, force_limit_n: float | None = None, timeout_s: float = 1.5,
