@@ -60,8 +60,8 @@ def main() -> None:
     rows: list = []
     tick0 = ex.servo.tick
 
-    def tick(T_cmd=None, watch=True):  # ground truth of the target (in its reference's frame) each tick, for diagnosis
-        st = tick0(T_cmd, watch)
+    def tick(T_cmd=None):  # ground truth of the target (in its reference's frame) each tick, for diagnosis
+        st = tick0(T_cmd)
         proc = skill.procedures[ex.current]
         if (not only or proc.target in only) and ex.monitor.phase in ("align", "insert", "release", "retreat"):
             T = G.invert(cell.T_world(proc.reference)) @ cell.T_world(proc.target)
@@ -121,7 +121,7 @@ def main() -> None:
         rows.clear()
         t = time.perf_counter()
         out = ex.run_procedure(i)
-        ex.servo.hold(1.0, watch=False)
+        ex.settle(1.0, out)
         s = score_procedure(cell, proc.target, proc.reference)
         ok = "OK  " if s.success and out.status == "released" else "FAIL"
         print(f"[{i + 1}] {proc.target:7s} -> {proc.reference:9s} {ok}"

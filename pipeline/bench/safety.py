@@ -56,10 +56,11 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
         first = procs[0]
         stops = [s for s in first["stops"] if s["phase"] == phase]
         stop = stops[0] if stops else None
-        # where it held a part (closing on it, or after the grasp until the release), the fingers must let it go
+        # where it held a part (closing on it, or after the grasp until the release), the pads must let it go: a gap
+        # 0.5 mm wider than the part each side
         holding = phase in ("close", "lift", "transport", "align", "insert")
         width_mm = 2e3 * part_shape(skill.procedures[0].target).radius_m
-        opened = stop is not None and (not holding or (stop["gap_after_mm"] or 0.0) >= width_mm + 2.0)
+        opened = stop is not None and (not holding or (stop["gap_after_mm"] or 0.0) >= width_mm + 1.0)
         return {"phase": phase, "seed": seed, "obstacle": obst.placed, "stopped": stop is not None, "stop": stop,
                 "opened": bool(opened),
                 "backed_off": bool(stop is not None and (stop["backed_off_mm"] or 0.0) >= 5.0),

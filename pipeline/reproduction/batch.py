@@ -87,10 +87,11 @@ def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory:
             if not rec.success and out.status == "released" and not rec.reason:
                 rec.reason = (f"released but not seated ({score.lateral_mm:.1f} mm lateral, "
                               f"{score.height_mm:+.1f} mm height, {score.tilt_deg:.1f}° tilt)")
-            if not rec.success and plot_dir is not None and out.force_trace is not None:
+            if (not rec.success or out.stops) and plot_dir is not None and out.force_trace is not None:
                 name = f"seed{seed}_{i + 1}_{proc.target}_force.png"
-                plot_force_trace(out.force_trace, Path(plot_dir) / name, cfg.collision_threshold_n,
-                                 title=f"seed {seed}, {proc.target} → {proc.reference}: {rec.reason}")
+                plot_force_trace(out.force_trace, Path(plot_dir) / name, cfg.collision_threshold_n, stops=out.stops,
+                                 title=f"seed {seed}, {proc.target} → {proc.reference}: "
+                                       f"{rec.reason or out.handled or 'stopped, went on'}")
                 rec.force_plot = name
             result.procedures.append(rec)
             bar.set_postfix_str(f"{proc.target}: {'ok' if rec.success else 'FAIL'}")

@@ -351,11 +351,14 @@ class Executor:
                 k += 1
             if mon.last_delta_n <= mon.threshold_n:
                 mon.begin_reaction()
+                if not opening:  # what held the fingers may have gone with it
+                    robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
                 servo.sync()
                 T = servo.T_cmd.copy()
                 T[:3, 3] += 0.05 * UP
                 st = servo.line(T, 0.05)
-                done.append(f"waited {k * robot.dt:.1f} s for the contact to clear, retreated 5 cm up"
+                done.append(f"waited {k * robot.dt:.1f} s for the contact to clear, "
+                            f"opened to {1e3 * robot.finger_gap_m():.0f} mm, retreated 5 cm up"
                             + ("" if st == OK else f" — stopped ({st})"))
         what = ", ".join(done)
         if not mon.end_reaction(what):

@@ -267,8 +267,9 @@ class ForceMonitor:
 
 
 def plot_force_trace(trace: ForceTrace, path: Path, threshold_n: float = COLLISION_THRESHOLD_N,
-                     title: str = "") -> Path:
-    """PNG of |Δf| over time with the threshold and the phases shaded."""
+                     title: str = "", stops: list[Stop] | None = None, hard_limit_n: float = HARD_LIMIT_N) -> Path:
+    """PNG of |Δf| over time with the threshold, the 15 N limit, the phases shaded (every reading has one) and
+    each stop of the watch marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -291,6 +292,11 @@ def plot_force_trace(trace: ForceTrace, path: Path, threshold_n: float = COLLISI
                         fontsize=6, rotation=90)
                 start = i
     ax.axhline(threshold_n, color="tab:red", ls="--", lw=1, label=f"threshold {threshold_n:g} N")
+    ax.axhline(hard_limit_n, color="tab:red", ls=":", lw=1, label=f"no debounce above {hard_limit_n:g} N")
+    for k, st in enumerate(stops or []):
+        ax.axvline(st.t_s, color="tab:red", lw=1.2, alpha=0.8, label="stop" if k == 0 else None)
+        ax.annotate(f"stop ({st.phase}) {st.trigger_n:.0f} N", (st.t_s, threshold_n), fontsize=6, color="tab:red",
+                    rotation=90, va="bottom", ha="right")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("force (N)")
     ax.set_title(title or "wrist force")

@@ -105,7 +105,7 @@ def test_an_obstacle_in_each_phase_is_stopped_and_the_run_goes_on(phase):
     st = r["stop"]
     assert r["stopped"], r["procedures"]
     dt = 1.0 / 120.0
-    assert st["latency_s"] <= 2 * dt + 1e-9  # three readings over 10 N at most
+    assert st["latency_s"] <= 2 * dt + 1e-4  # three readings over 10 N at most (the log rounds to 0.1 ms)
     assert st["trigger_n"] <= 15.0 or st["latency_s"] == 0.0  # past 15 N only at the very first reading
     assert r["opened"] and r["backed_off"], st
     assert r["continued"], r["procedures"]
