@@ -311,8 +311,9 @@ class Executor:
         """The reaction to a stop of the watch (which already stopped the arm and the fingers in the period of the
         contact): open the gripper (force-limited; not when opening is what met the obstacle), back off
         ``backoff_m`` away from the contact — along the measured push on the tool, or back along the approach
-        axis where the fingers are around or on a part (``AXIAL_PHASES``) — then 5 cm up. Every move is watched: one that makes the
-        contact worse stops too. Returns what was done."""
+        axis where the fingers are around or on a part (``AXIAL_PHASES``) — then 5 cm up. Every move is watched:
+        one that makes the contact worse stops too; a contact still there is waited out (``wait_clear_s``).
+        Returns what was done."""
         cfg, mon, robot, servo = self.cfg, self.monitor, self.robot, self.servo
         phase = mon.stops[-1].phase if mon.stops else mon.phase
         push = mon.force_base()  # the environment's push on the tool at the stop, base frame
@@ -418,7 +419,8 @@ class Executor:
         if name not in obs:
             return False
         T = obs[name].T_base_part
-        return abs(float(T[2, 3])) < 0.01 and G.axis_tilt(T[:3, :3], np.eye(3)) < math.radians(self.cfg.table_upright_deg)
+        upright = G.axis_tilt(T[:3, :3], np.eye(3)) < math.radians(self.cfg.table_upright_deg)
+        return abs(float(T[2, 3])) < 0.01 and upright
 
     def _seen_in_place(self, proc) -> np.ndarray | None:
         """T_base_part of ``proc``'s O+ if the camera sees it at its goal on O⊥ (the CAD mounted pose when O⊥ is its
@@ -661,7 +663,7 @@ class Executor:
         return plan
 
     def _run(self, proc, out: ProcedureOutcome) -> None:
-        cfg, robot, servo = self.cfg, self.robot, self.servo
+        cfg, servo = self.cfg, self.servo
         P, R = proc.target, proc.reference
         mark = lambda name: out.phases_s.__setitem__(name, round(self.cell.t_s, 3))  # noqa: E731
         servo.sync()
