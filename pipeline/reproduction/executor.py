@@ -397,13 +397,13 @@ class Executor:
             out.summarise(self.robot.dt)
 
     def _in_place_after(self, proc) -> np.ndarray | None:
-        """After a failure: :meth:`_seen_in_place`, looked at from where the arm is and, failing that, from the home
-        pose (the arm above the seat hides it). Perception only."""
+        """After a failure: :meth:`_seen_in_place`, looked at from the home pose, where the arm hides none of the work
+        area (after a stop it is low above the seat: the open fingers hid part of a seated gear and put it 2.4 mm
+        off, tests/reproduction/test_safety.py). Perception only."""
         try:
-            T = self._seen_in_place(proc)
-            if T is None and not self.monitor.hit and self._clear_view():
-                T = self._seen_in_place(proc)
-            return T
+            if not self.monitor.hit:
+                self._clear_view()
+            return self._seen_in_place(proc)
         except ProcedureFailed as e:
             if e.collision:
                 self._react()
@@ -432,7 +432,9 @@ class Executor:
             return None
         part = self.spec.parts.get(P)
         M = part.T_ref_part if part is not None and part.reference == R else np.asarray(proc.goal_pose, float)
-        T_b_ref = self._upright(obs[R].T_base_part) if R == "baseplate" else obs[R].T_base_part
+        # the clamped plate as believed from all its views of the case (one view of it, covered by what is mounted on
+        # it and by the arm, was 2-3 mm off: a seated gear0 was judged not in place, tests/reproduction/test_safety.py)
+        T_b_ref = self._plate.add(self._upright(obs[R].T_base_part)) if R == "baseplate" else obs[R].T_base_part
         T = G.invert(T_b_ref) @ obs[P].T_base_part
         d = T[:3, 3] - M[:3, 3]  # in O⊥'s frame, whose +Z is the assembly axis
         ok = (np.linalg.norm(d[:2]) <= 0.002 and abs(d[2]) <= 0.003
