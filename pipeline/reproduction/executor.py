@@ -149,6 +149,7 @@ class Executor:
         # (bench seed 7102: the CAD place of shaft2 on it taken 2.1 mm off, gear2 stuck on the shaft's top).
         self._plate = PoseAverager(fixed=True)
         self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
+        self._held_width: float | None = None  # the width of the part between the pads, while held
         self.belief: dict | None = None  # what the insertion acts on (T_base_ref, T_part_tcp, goal,
         # T_base_plate), for diagnostics
         self.q_home = np.asarray(self.robot.cfg.q_home, float)
@@ -321,6 +322,14 @@ class Executor:
         mon.set_phase("reaction")
         done = ["stopped"]
         opening = phase in ("release", "open")
+        held = self._held_width
+        if opening and held is not None and robot.finger_gap_m() < held + 0.001:
+            # stopped at the release with the pads still on the part (a jammed part pushing one pad): backing off
+            # now would pull it out of its seat, so the pads first clear it (watched, at the opening force)
+            mon.begin_reaction()
+            gap = robot.open(held + 0.004, force_n=cfg.open_force_n, stop_if=mon.check)
+            done.append(f"let go of the part ({1e3 * gap:.0f} mm)" if not mon.hit else
+                        f"letting go stopped by a contact at {1e3 * gap:.0f} mm")
         if not opening:
             mon.begin_reaction()
             gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
@@ -549,6 +558,7 @@ class Executor:
         for attempt in range(1 + max(0, self.cfg.retries)):
             self._avg: dict[str, PoseAverager] = {}  # all estimates of the reference and in-hand pose
             self._grasp: np.ndarray | None = None  # the executed grasp's T_part_tcp
+            self._held_width: float | None = None
             self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
             try:
                 if self.monitor.hit:
@@ -725,6 +735,7 @@ class Executor:
         # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
         T_tcp = servo.T_measured()
         self._grasp = plan.T_part_tcp
+        self._held_width = plan.width_m  # the pads are on a part this wide until the release
         T_P_tcp = self._jaw_centred(plan.T_part_tcp)  # until seen in the hand
         T_b_ref = seen[R]
         if cfg.closed_loop:
@@ -785,6 +796,7 @@ class Executor:
         servo.sync()
         self.placed[P] = servo.T_cmd @ G.invert(T_P_tcp)
         self._open(plan.release_width_m, "release")
+        self._held_width = None
         servo.sync()
         if not self.monitor.rebase("retreat"):
             self._check(COLLISION, "release")
