@@ -341,12 +341,7 @@ class Executor:
         for move, speed, label in ((cfg.backoff_m * away, 0.02, f"backed off {1e3 * cfg.backoff_m:.0f} mm {how}"),
                                    (0.05 * UP, 0.05, "retreated 5 cm up")):
             mon.begin_reaction()
-            servo.sync()
-            T = servo.T_cmd.copy()
-            T[:3, 3] += move
-            # never down into the table: the fingertips stay 5 mm above it (the table top is z = 0 of the base)
-            T[2, 3] = max(T[2, 3], min(servo.T_cmd[2, 3], robot.spec.fingertip_below_tcp_m + 0.005))
-            st = servo.line(T, speed)
+            st = self._reaction_move(move, speed)
             done.append(label if st == OK else f"{label} — stopped ({st})")
             if not opening and st == OK and robot.finger_gap_m() < 2 * robot.spec.finger_stroke_m - 0.002:
                 mon.begin_reaction()  # clear of what pinned the fingers: open the rest of the way
@@ -363,10 +358,7 @@ class Executor:
                 mon.begin_reaction()
                 if not opening:  # what held the fingers may have gone with it
                     robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
-                servo.sync()
-                T = servo.T_cmd.copy()
-                T[:3, 3] += 0.05 * UP
-                st = servo.line(T, 0.05)
+                st = self._reaction_move(0.05 * UP, 0.05)
                 done.append(f"waited {k * robot.dt:.1f} s for the contact to clear, "
                             f"opened to {1e3 * robot.finger_gap_m():.0f} mm, retreated 5 cm up"
                             + ("" if st == OK else f" — stopped ({st})"))
@@ -375,6 +367,15 @@ class Executor:
             what += f"; still {mon.last_delta_n:.1f} N: the arm stays stopped"
         servo.sync()
         return what
+
+    def _reaction_move(self, move: np.ndarray, speed_m_s: float) -> str:
+        """A straight move of the TCP by ``move`` (base frame) from where the arm is; never down into the table: the
+        fingertips stay 5 mm above it (the table top is z = 0 of the base)."""
+        self.servo.sync()
+        T = self.servo.T_cmd.copy()
+        T[:3, 3] += move
+        T[2, 3] = max(T[2, 3], min(self.servo.T_cmd[2, 3], self.robot.spec.fingertip_below_tcp_m + 0.005))
+        return self.servo.line(T, speed_m_s)
 
     def _let_go(self) -> str:
         """After a failure without a contact: open and go 5 cm up, watched. Returns the reaction if that met

@@ -289,6 +289,7 @@ class ObstacleAt:
 
     def _push(self) -> None:
         f, c = self._finger, self.cell.client
+        # the simulated person's own fingertip (the world side, like Interference): never read by the executor
         pos = np.asarray(p.getBasePositionAndOrientation(self.body, physicsClientId=c)[0])
         if f["touched"] is None and p.getContactPoints(self.body, self.cell.robot.body, physicsClientId=c):
             f["touched"], f["t_touch"] = pos.copy(), self.cell.t_s
