@@ -26,6 +26,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from pipeline.errors import NotImplementedYet, UserError
 
 PARTS_HELP = "baseplate, shaft1, shaft2, gear0, gear1, gear2, gear3"
+# the names pipeline/sim/people.py and pipeline/sim/camera.py define (tests/sim/test_people.py keeps them equal)
+PERSONS_HELP = ("default", "brisk", "no_pause", "hurried", "slow", "hesitant")
+CAMERAS_HELP = ("default", "close_steep", "far_flat", "kinect_720p")
 BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline", "safety")
 
 
@@ -64,6 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=("general", "clutter"), default="general",
                    help="initial part layout: random non-overlapping (general) or among distractors and "
                         "occluders (clutter) (default: general)")
+    p.add_argument("--person", default="default", metavar="NAME",
+                   help="who demonstrates: " + ", ".join(PERSONS_HELP) + ", or random (drawn from --seed within the "
+                        "population's ranges, pipeline/sim/people.py) (default: default)")
+    p.add_argument("--camera", default="default", metavar="NAME",
+                   help="camera preset: " + ", ".join(CAMERAS_HELP) + " (default: default)")
     _force(p)
 
     p = sub.add_parser("replay", help="object-centric representation of a recorded RGB-D video + overlay video",
@@ -171,7 +179,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
 
-    cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout)
+    cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout, person=args.person,
+                       camera=args.camera)
     print_summary(record(args.out, cfg, force=args.force))
     return 0
 

@@ -108,6 +108,54 @@ class CameraConfig:
         }
 
 
+@dataclass(frozen=True)
+class CameraPreset:
+    """A camera a user may have: native resolution and focal length (px), and where it stands."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float] = DEFAULT_TARGET
+    cx: float | None = None  # None: the image centre
+    cy: float | None = None
+    what: str = ""
+
+
+def _eye(distance_m: float, elevation_deg: float) -> tuple[float, float, float]:
+    """An eye on the default camera's bearing from the target, at this distance and elevation above the table."""
+    az = np.asarray(DEFAULT_EYE[:2]) - np.asarray(DEFAULT_TARGET[:2])
+    az /= np.linalg.norm(az)
+    h, e = distance_m * np.cos(np.radians(elevation_deg)), distance_m * np.sin(np.radians(elevation_deg))
+    return (float(DEFAULT_TARGET[0] + h * az[0]), float(DEFAULT_TARGET[1] + h * az[1]), float(e))
+
+
+CAMERAS: dict[str, CameraPreset] = {
+    "default": CameraPreset(640, 480, 600.0, 600.0, DEFAULT_EYE,
+                            what="0.95 m from the work area's centre, 38° above the table"),
+    # a wider lens (64.6° across, RealSense-like) so that it still sees the whole work area from closer
+    "close_steep": CameraPreset(640, 480, 505.0, 505.0, _eye(0.80, 52.0),
+                                what="0.80 m, 52° above the table, 64.6° field of view (parts seen more from above)"),
+    "far_flat": CameraPreset(640, 480, 600.0, 600.0, _eye(1.15, 28.0),
+                             what="1.15 m, 28° above the table (parts smaller, more of them behind others)"),
+    # Azure Kinect colour camera in its 1280x720 mode (about 90° x 59° field of view); its principal point a
+    # few pixels off the image centre, as a factory calibration reports
+    "kinect_720p": CameraPreset(1280, 720, 608.0, 607.5, _eye(1.00, 40.0), cx=636.9, cy=367.4,
+                                what="1280x720, Azure-Kinect-like intrinsics, 1.00 m, 40° above the table"),
+}
+
+
+def camera_preset(name: str, **kw) -> CameraConfig:
+    """The CameraConfig of a preset (CAMERAS); ``kw`` sets the sensor-model fields (depth_noise, fps, ...). Raises
+    ValueError with the valid names for an unknown one."""
+    if name not in CAMERAS:
+        raise ValueError(f"unknown camera {name!r}; valid: {', '.join(CAMERAS)}")
+    c = CAMERAS[name]
+    return CameraConfig(width=c.width, height=c.height, fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy,
+                        T_world_cam=look_at(c.eye, c.target), **kw)
+
+
 @dataclass
 class RGBDFrame:
     """One rendered frame: rgb (H, W, 3) uint8, depth_m (H, W) float32 z-depth (0 = invalid),

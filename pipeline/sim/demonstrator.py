@@ -10,6 +10,13 @@ reference's assembly axis, release, retreat; randomised durations, a small tremo
 of 0.5–2 s between procedures. The carried part follows the hand kinematically (its velocity is
 set too, so physics sees a moving body); after release physics settles it.
 
+``DemonstratorConfig()`` is the default person. Other people (``pipeline.sim.people``) differ in
+tempo (every phase 0.5–2x as long, jittered per procedure), how fast their fingers close and open,
+pauses (none at all: the next reach starts from where the hand withdrew), tremor, and habits that
+the default person never shows: a hesitation mid-transport, small corrections above the hole, a
+part put down and grasped again, and where they stand. Those habits are off by default and draw
+nothing from the random stream, so the default person's demos stay what they were.
+
 The demonstrator is the *simulated person*: it may read simulator state (where the parts are).
 Nothing the learning system does may; what it records under gt/ is for scoring only.
 """
@@ -50,6 +57,17 @@ class DemonstratorConfig:
     pre_insert_m: float = 0.035
     tremor_m: float = 0.0006  # hand tremor amplitude (≈8–11 Hz), reduced during insertion
     rest_world: tuple[float, float, float] = (0.55, -0.42, 0.22)  # beside the table, the person's side
+    shoulder_world: tuple[float, float, float] = (0.55, -0.75, 0.40)
+    # --- habits of other people (pipeline.sim.people); the defaults are the default person's
+    jitter: float = 0.0  # each procedure's phases last (1 ± jitter) x their drawn duration
+    return_to_rest: bool = True  # False: after the retreat up the hand goes straight on to the next part
+    hesitate_p: float = 0.0  # chance of a stop mid-transport ...
+    hesitate_s: tuple[float, float] = (0.2, 1.0)  # ... of this long
+    correct_p: float = 0.0  # chance of small corrections above the hole before inserting ...
+    correct_m: float = 0.003  # ... of up to this far sideways (two moves, out and back)
+    regrasp_p: float = 0.0  # chance that a part is put down again right after its lift and grasped anew
+    grasp_yaw_rad: tuple[float, float] = (-0.4, 0.4)  # thumb→index line about the person's own x axis
+    stand_rad: float = 0.0  # where the person stands: rest, shoulder and grasp yaw turned about the work area
 
 
 @dataclass
@@ -76,17 +94,23 @@ class Demonstrator:
         self.cfg = config or DemonstratorConfig()
         self.spec = spec or load_assembly()
         self.spec.check_order(self.order)
-        self.hand = Hand(client)
+        self.hand = Hand(client, _turned(self.cfg.shoulder_world, self.cfg.stand_rad))
         self.step_index = 0
         self.procedures: list[ProcedureRecord] = []
         self.carrying: str | None = None
         self._T_H_part = np.eye(4)
         self._tremor_phase = rng.uniform(0, 2 * math.pi, 3)
         self._tremor_freq = rng.uniform(8.0, 11.0, 3)
+        self._tempo = 1.0  # this procedure's jitter factor (1 for the default person)
 
     # ------------------------------------------------------------------ helpers
     def _dur(self, rng_pair) -> float:
-        return float(self.rng.uniform(*rng_pair)) if isinstance(rng_pair, tuple) else float(rng_pair)
+        d = float(self.rng.uniform(*rng_pair)) if isinstance(rng_pair, tuple) else float(rng_pair)
+        return d * self._tempo
+
+    def _chance(self, p_: float) -> bool:
+        """A habit with probability ``p_``; 0 draws nothing (the default person's stream is unchanged)."""
+        return p_ > 0 and bool(self.rng.uniform() < p_)
 
     def _tremor(self, scale: float) -> np.ndarray:
         t = self.step_index * self.cfg.dt_s
@@ -125,7 +149,8 @@ class Demonstrator:
         yield from self._move(T, T, duration, (aperture, aperture), tremor=tremor)
 
     def _rest_T(self) -> np.ndarray:
-        return G.make_T(np.diag([1.0, -1.0, -1.0]), self.cfg.rest_world)  # fingers down
+        R = G.rot_z(self.cfg.stand_rad) @ np.diag([1.0, -1.0, -1.0])  # fingers down
+        return G.make_T(R, _turned(self.cfg.rest_world, self.cfg.stand_rad))
 
     # ------------------------------------------------------------------ grasp and goal
     def _grasp(self, name: str) -> tuple[np.ndarray, float, float]:
@@ -137,9 +162,9 @@ class Demonstrator:
         else:
             length = 0.045 if name == "shaft1" else 0.055
             grasp_P, closed = np.array([0.0, 0.0, length - 0.012]), 0.014 + 0.016
-        # Pinch across the part with the thumb→index line near the world X axis (the person
+        # Pinch across the part with the thumb→index line near the person's x axis (the default person
         # stands at the −Y side of the table), a little randomised.
-        yaw_w = self.rng.uniform(-0.4, 0.4)
+        yaw_w = self.rng.uniform(*self.cfg.grasp_yaw_rad) + self.cfg.stand_rad
         x_H = np.array([math.cos(yaw_w), math.sin(yaw_w), 0.0])
         z_H = -T_wP[:3, 2]
         x_H = x_H - z_H * (x_H @ z_H)
@@ -173,30 +198,30 @@ class Demonstrator:
         self.hand.set(T_hand, 0.09)
         yield from self._hold(T_hand, cfg.lead_in_s)
         for k, name in enumerate(order):
+            if cfg.jitter > 0:
+                self._tempo = float(self.rng.uniform(1 - cfg.jitter, 1 + cfg.jitter))
             ref = self.spec.parts[name].reference
             T_grasp, ap_open, ap_closed = self._grasp(name)
             up = np.array([0.0, 0.0, cfg.lift_m])
             T_pre = T_grasp.copy()
             T_pre[:3, 3] += up
-            yield from self._move(T_hand, T_pre, self._dur(cfg.reach_s), (0.09, ap_open),
+            yield from self._move(T_hand, T_pre, self._dur(cfg.reach_s), (self.hand.aperture, ap_open),
                                   bulge=np.array([0.0, 0.0, 0.04]))
             yield from self._move(T_pre, T_grasp, self._dur(cfg.descend_s), (ap_open, ap_open), tremor=0.5)
             yield from self._move(T_grasp, T_grasp, cfg.close_s, (ap_open, ap_closed), tremor=0.3)
             thumb, index = self.hand.fingertips_world()
-            # grasp: from now on the part moves with the hand
-            T_wP = get_base_T(self.ids[name], self.client)
-            self._T_H_part = G.invert(T_grasp) @ T_wP
-            self.carrying = name
+            self._take(name, T_grasp)  # from now on the part moves with the hand
             rec = ProcedureRecord(name, ref, self.step_index, -1, thumb.tolist(), index.tolist())
             T_lift = T_grasp.copy()
             T_lift[:3, 3] += up
             yield from self._move(T_grasp, T_lift, self._dur(cfg.lift_s), (ap_closed, ap_closed))
+            if self._chance(cfg.regrasp_p):
+                T_lift = yield from self._put_down_and_regrasp(name, T_lift, ap_open, ap_closed)
             T_goal_part = self._goal(name, T_lift @ self._T_H_part)
             T_H_goal = T_goal_part @ G.invert(self._T_H_part)
             axis = T_goal_part[:3, 2]
             T_H_pre = T_H_goal.copy()
             T_H_pre[:3, 3] += cfg.pre_insert_m * axis
-            T_H_pre[:3, 3] += np.array([0.0, 0.0, 0.0])
             d = T_H_pre[:3, 3] - T_lift[:3, 3]
             side = np.cross(d, [0.0, 0.0, 1.0])
             side = side / (np.linalg.norm(side) + 1e-9) * self.rng.uniform(-0.06, 0.06)
@@ -204,25 +229,74 @@ class Demonstrator:
             # slightly varying orientation on the way: a small tilt that is gone at arrival
             T_mid_tilt = T_H_pre @ G.make_T(G.rotvec_to_R(self.rng.normal(0, 0.05, 3)), np.zeros(3))
             yield from self._move(T_lift, T_mid_tilt, 0.5 * self._dur(cfg.transport_s), (ap_closed,) * 2, bulge=bulge)
+            if self._chance(cfg.hesitate_p):  # the person stops on the way, part in hand
+                yield from self._hold(T_mid_tilt, float(self.rng.uniform(*cfg.hesitate_s)), ap_closed)
             yield from self._move(T_mid_tilt, T_H_pre, 0.5 * self._dur(cfg.transport_s), (ap_closed,) * 2)
             yield from self._hold(T_H_pre, self._dur(cfg.align_s), ap_closed, tremor=0.3)
+            if self._chance(cfg.correct_p):  # not quite above the hole: a small shift out and back
+                off = np.array([*self.rng.normal(0, 1, 2), 0.0])
+                off *= self.rng.uniform(0.3, 1.0) * cfg.correct_m / (np.linalg.norm(off) + 1e-12)
+                T_off = T_H_pre.copy()
+                T_off[:3, 3] += off
+                yield from self._move(T_H_pre, T_off, self._dur((0.2, 0.35)), (ap_closed,) * 2, tremor=0.3)
+                yield from self._move(T_off, T_H_pre, self._dur((0.2, 0.35)), (ap_closed,) * 2, tremor=0.3)
             T_H_in = T_H_goal.copy()
             T_H_in[:3, 3] += 0.0005 * axis
             yield from self._move(T_H_pre, T_H_in, self._dur(cfg.insert_s), (ap_closed,) * 2, tremor=0.0)
-            # release: the part is left to physics, still at rest
-            p.resetBaseVelocity(self.ids[name], [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
-            # awake, so that it settles the last half millimetre (a recorder may let resting bodies sleep)
-            p.changeDynamics(self.ids[name], -1, activationState=p.ACTIVATION_STATE_WAKE_UP,
-                             physicsClientId=self.client)
-            self.carrying = None
+            self._let_go(name)  # the part is left to physics, still at rest
             rec.i_end = self.step_index
             self.procedures.append(rec)
             yield from self._move(T_H_in, T_H_in, cfg.release_s, (ap_closed, ap_open), tremor=0.3)
             T_up = T_H_in.copy()
             T_up[:3, 3] += np.array([0.0, 0.0, cfg.lift_m])
             yield from self._move(T_H_in, T_up, 0.4 * self._dur(cfg.retreat_s), (ap_open, ap_open))
-            T_hand = self._rest_T()
-            yield from self._move(T_up, T_hand, 0.6 * self._dur(cfg.retreat_s), (ap_open, 0.09))
-            if k < len(order) - 1:
-                yield from self._hold(T_hand, self._dur(cfg.pause_s))
+            last = k == len(order) - 1
+            if cfg.return_to_rest or last:
+                T_hand = self._rest_T()
+                yield from self._move(T_up, T_hand, 0.6 * self._dur(cfg.retreat_s), (ap_open, 0.09))
+                if not last:
+                    yield from self._hold(T_hand, self._dur(cfg.pause_s))
+            else:  # no pause: the next reach starts from where the hand withdrew
+                T_hand = T_up
         yield from self._hold(T_hand, cfg.lead_out_s)
+
+    def _take(self, name: str, T_H: np.ndarray) -> None:
+        T_wP = get_base_T(self.ids[name], self.client)
+        self._T_H_part = G.invert(T_H) @ T_wP
+        self.carrying = name
+
+    def _let_go(self, name: str) -> None:
+        p.resetBaseVelocity(self.ids[name], [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        # awake, so that it settles the last half millimetre (a recorder may let resting bodies sleep)
+        p.changeDynamics(self.ids[name], -1, activationState=p.ACTIVATION_STATE_WAKE_UP,
+                         physicsClientId=self.client)
+        self.carrying = None
+
+    def _put_down_and_regrasp(self, name: str, T_lift: np.ndarray, ap_open: float,
+                              ap_closed: float) -> Iterator[None]:
+        """The part goes back onto the table up to 1 cm from where it was taken (a gap of 1.5 cm separates
+        the layout's parts), the fingers open and close on it again, and it is lifted anew; returns the new
+        lift pose (``yield from`` gives it)."""
+        cfg = self.cfg
+        T_down = T_lift.copy()
+        T_down[:3, 3] -= np.array([0.0, 0.0, cfg.lift_m - 0.0005])  # half a millimetre above where it stood
+        T_down[:3, 3] += np.array([*self.rng.uniform(-0.007, 0.007, 2), 0.0])
+        yield from self._move(T_lift, T_down, self._dur(cfg.lift_s), (ap_closed, ap_closed), tremor=0.5)
+        self._let_go(name)
+        yield from self._move(T_down, T_down, cfg.release_s, (ap_closed, ap_open), tremor=0.3)
+        yield from self._hold(T_down, float(self.rng.uniform(0.2, 0.6)), ap_open, tremor=0.5)
+        yield from self._move(T_down, T_down, cfg.close_s, (ap_open, ap_closed), tremor=0.3)
+        self._take(name, T_down)
+        T_up = T_down.copy()
+        T_up[:3, 3] += np.array([0.0, 0.0, cfg.lift_m])
+        yield from self._move(T_down, T_up, self._dur(cfg.lift_s), (ap_closed, ap_closed))
+        return T_up
+
+
+def _turned(xyz, angle: float, centre=(0.52, 0.0)) -> tuple[float, float, float]:
+    """A point of the person's side turned by ``angle`` (rad) about the vertical through the work area's centre."""
+    if angle == 0.0:
+        return tuple(float(v) for v in xyz)
+    c = np.asarray(centre, float)
+    xy = G.rot_z(angle)[:2, :2] @ (np.asarray(xyz[:2], float) - c) + c
+    return float(xy[0]), float(xy[1]), float(xyz[2])

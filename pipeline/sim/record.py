@@ -31,8 +31,9 @@ from pipeline.io.recording import write_frame, write_index
 from pipeline.product import PART_NAMES, UnknownPartError, load_assembly
 from pipeline.report import table
 from pipeline.sim.bullet import get_base_T, load_urdf_at
-from pipeline.sim.camera import CameraConfig, disconnect, render, setup_renderer
+from pipeline.sim.camera import CAMERAS, CameraConfig, camera_preset, disconnect, render, setup_renderer
 from pipeline.sim.demonstrator import Demonstrator, DemonstratorConfig
+from pipeline.sim.people import PERSON_NAMES, person
 from pipeline.sim.scene import Layout, add_distractor, sample_layout
 
 TABLE_RGBA = (0.78, 0.74, 0.68, 1.0)
@@ -43,10 +44,10 @@ class RecordConfig:
     seed: int = 0
     order: tuple[str, ...] | None = None  # None: the default order of assembly.json
     layout: str = "general"  # general | clutter
-    width: int = 640
-    height: int = 480
-    fx: float = 600.0
-    fy: float = 600.0
+    person: str = "default"  # pipeline.sim.people: a named person, or "random" (drawn from the seed)
+    camera: str = "default"  # pipeline.sim.camera.CAMERAS
+    width: int | None = None  # None: the camera's own; another width scales its focal length with it
+    height: int | None = None
     depth_noise: bool = True
     fps: float = 30.0
     physics_hz: float = 240.0
@@ -56,6 +57,10 @@ class RecordConfig:
     def __post_init__(self) -> None:
         if self.layout not in ("general", "clutter"):
             raise UserError(f"unknown layout {self.layout!r}; valid: general, clutter")
+        if self.person not in PERSON_NAMES:
+            raise UserError(f"unknown person {self.person!r}; valid: {', '.join(PERSON_NAMES)}")
+        if self.camera not in CAMERAS:
+            raise UserError(f"unknown camera {self.camera!r}; valid: {', '.join(CAMERAS)}")
         steps = self.physics_hz / self.fps
         if abs(steps - round(steps)) > 1e-9:
             raise UserError("physics_hz must be a whole multiple of fps")
@@ -65,6 +70,19 @@ class RecordConfig:
                 spec.check_order(list(self.order))
             except (UnknownPartError, ValueError) as e:
                 raise UserError(f"--order: {e}") from e
+
+
+def record_camera(cfg: RecordConfig) -> CameraConfig:
+    """The camera of a recording: the preset, at another resolution if asked (focal length and principal point
+    scale with the width)."""
+    cam = camera_preset(cfg.camera, depth_noise=cfg.depth_noise, fps=cfg.fps)
+    if cfg.width is None and cfg.height is None:
+        return cam
+    w = cfg.width or round(cam.width * cfg.height / cam.height)
+    h = cfg.height or round(cam.height * w / cam.width)
+    s = w / cam.width
+    return replace(cam, width=w, height=h, fx=cam.fx * s, fy=cam.fy * s, cx=(cam.cx + 0.5) * s - 0.5,
+                   cy=(cam.cy + 0.5) * s - 0.5)
 
 
 def parse_order(text: str | None) -> tuple[str, ...] | None:
@@ -135,12 +153,13 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
            demo_config: DemonstratorConfig | None = None, stop_after_procedures: int | None = None) -> dict:
     """Simulate and record one demonstration into ``out``; returns the summary.
 
-    ``demo_config`` changes the person's timing (tests use a quicker one); ``stop_after_procedures``
-    records only the first procedures of the order (short test recordings)."""
+    ``demo_config`` replaces ``cfg.person`` (tests use a quicker one); ``stop_after_procedures`` records only
+    the first procedures of the order (short test recordings)."""
     spec = load_assembly()
     order = list(cfg.order or spec.default_order)
-    cam = CameraConfig(width=cfg.width, height=cfg.height, fx=cfg.fx * cfg.width / 640, fy=cfg.fy * cfg.width / 640,
-                       depth_noise=cfg.depth_noise, fps=cfg.fps)
+    cam = record_camera(cfg)
+    if demo_config is None:  # a random person is drawn from the seed, apart from layout and motion streams
+        demo_config = person(cfg.person, np.random.default_rng([cfg.seed, 4]))
     layout = sample_layout(np.random.default_rng([cfg.seed, 1]), cfg.layout)
     depth_scale = cam.to_json_dict()["depth_scale"]
     t0 = time.perf_counter()
@@ -161,7 +180,7 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
             for _ in range(int(0.3 * cfg.physics_hz)):  # let everything come to rest
                 p.stepSimulation(physicsClientId=client)
             demo = Demonstrator(client, ids, order, np.random.default_rng([cfg.seed, 2]),
-                                replace(demo_config or DemonstratorConfig(), dt_s=dt), spec)
+                                replace(demo_config, dt_s=dt), spec)
             every = int(round(cfg.physics_hz / cfg.fps))
             uids = [ids[n] for n in PART_NAMES]
             hand_uids = [b for b in demo.hand.bodies() if b != demo.hand.forearm]
@@ -224,6 +243,7 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
                                               "execute may read it.\n")
         config = asdict(cfg)
         config["order"] = order
+        config["demonstrator"] = {k: v for k, v in asdict(demo_config).items() if k != "dt_s"}
         (tmp / "record_config.json").write_text(json.dumps(config, indent=2) + "\n")
         if sheet:
             contact_sheet(sheet, tmp / "contact_sheet.png")
