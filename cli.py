@@ -29,7 +29,7 @@ PARTS_HELP = "baseplate, shaft1, shaft2, gear0, gear1, gear2, gear3"
 # the names pipeline/sim/people.py and pipeline/sim/camera.py define (tests/sim/test_people.py keeps them equal)
 PERSONS_HELP = ("default", "brisk", "no_pause", "hurried", "slow", "hesitant")
 CAMERAS_HELP = ("default", "close_steep", "far_flat", "kinect_720p")
-BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline", "safety")
+BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline", "safety", "people")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -17,7 +17,7 @@ from pipeline.report import table
 IMPLEMENTED = {"dmp": "pipeline.bench.dmp", "segmentation": "pipeline.bench.segmentation",
                "tracker": "pipeline.bench.tracker", "detector": "pipeline.bench.detector",
                "execute": "pipeline.bench.execute", "pipeline": "pipeline.bench.pipeline",
-               "safety": "pipeline.bench.safety"}
+               "safety": "pipeline.bench.safety", "people": "pipeline.bench.people"}
 PENDING: dict[str, str] = {}
 
 

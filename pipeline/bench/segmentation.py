@@ -56,16 +56,23 @@ def demo_plan(seed: int, k: int) -> dict:
     return {"seed": FIRST_SEED + seed * 100 + k, "order": list(order), "layout": "clutter" if k % 2 else "general"}
 
 
-def prepared_demo(plan: dict) -> tuple[Path, Representation]:
+def demo_name(plan: dict) -> str:
+    """Cache folder name of a demo plan (seed, layout, order; person and camera where not the default)."""
+    extra = "".join(f"_{plan[k]}" for k in ("person", "camera") if plan.get(k, "default") != "default")
+    return f"s{plan['seed']}_{plan['layout']}{extra}_{'-'.join(plan['order'])}"
+
+
+def prepared_demo(plan: dict, cache: Path = CACHE) -> tuple[Path, Representation]:
     """Record (cached) and replay (cached) one demo; returns (demo folder, representation)."""
     from pipeline.representation.replay import replay
     from pipeline.sim.record import RecordConfig, record
 
-    name = f"s{plan['seed']}_{plan['layout']}_{'-'.join(plan['order'])}"
+    name = demo_name(plan)
     # the representation is cached per perception version: a detector or tracker change replays the demo
-    demo, rep_dir = CACHE / name / "demo", CACHE / name / f"repr_{perception_version()}"
+    demo, rep_dir = cache / name / "demo", cache / name / f"repr_{perception_version()}"
     if not (demo / "gt" / "procedures.json").is_file():
-        record(demo, RecordConfig(seed=plan["seed"], order=tuple(plan["order"]), layout=plan["layout"]),
+        record(demo, RecordConfig(seed=plan["seed"], order=tuple(plan["order"]), layout=plan["layout"],
+                                  person=plan.get("person", "default"), camera=plan.get("camera", "default")),
                force=True, progress=False)
     if not (rep_dir / "representation.npz").is_file():
         replay(demo, rep_dir, force=True, progress=False)

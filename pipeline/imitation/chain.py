@@ -28,7 +28,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from pipeline import geometry as G
-from pipeline.imitation.segmentation import detect_procedures
+from pipeline.imitation.segmentation import detect_procedures, pixels_per_metre
 from pipeline.product import load_assembly, yaw_period
 
 SETTLE_S = 0.3  # rest window read before the lift and after the release
@@ -244,14 +244,16 @@ def resolve_chain(procs: list, poses: np.ndarray, valid: np.ndarray, labels: lis
             for a, b in zip(merged, again)]
 
 
-def procedure_chain(rep, fps: float, config=None) -> tuple:
+def procedure_chain(rep, fps: float, config=None, K=None) -> tuple:
     """(Segmentation, chain) of a Representation: Algorithm 1 on the pixel tracks (with the in-hand predictions,
     Representation.motion), then :func:`resolve_chain` on the measured poses. What ``learn`` runs and what
-    ``bench segmentation`` scores. Raises SegmentationError."""
+    ``bench segmentation`` scores. ``K``: the camera's intrinsics (3, 3); the segmentation's metric distances are
+    turned into its pixels at the parts' depth (None: the default camera's scale). Raises SegmentationError."""
     labels = [str(x) for x in rep.labels]
     motion_px, _, known = rep.motion()
+    scale = None if K is None else pixels_per_metre(rep.poses, rep.valid, np.asarray(K, float))
     # the in-hand prediction is where the motion is known but not measured (Representation.carried, not recomputed)
-    seg = detect_procedures(motion_px, known, labels, fps, config, predicted=known & ~rep.valid)
+    seg = detect_procedures(motion_px, known, labels, fps, config, predicted=known & ~rep.valid, px_per_m=scale)
     return seg, resolve_chain(seg.procedures, rep.poses, rep.valid, labels, fps)
 
 

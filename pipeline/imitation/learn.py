@@ -136,7 +136,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     fps = float(rec.camera.fps)
     labels = [str(x) for x in rep.labels]
     try:
-        seg, procs = procedure_chain(rep, fps, cfg.segmentation)
+        seg, procs = procedure_chain(rep, fps, cfg.segmentation, K=rec.camera.K)
     except SegmentationError as e:
         raise UserError(str(e)) from None
     _, motion_poses, known = rep.motion()  # a part hidden in the hand: its fingertip prediction

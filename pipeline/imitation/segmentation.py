@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import io
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -78,16 +78,18 @@ class KineticEnergyConfig:
     # approach and insertion out of every procedure (all six procedures of 703 ended early, mIoU 0.60)
     min_floor_fraction: float = 1e-4
     min_pause_s: float = 0.1  # idle gaps shorter than this are bridged; a rest >= 0.3 s stays a separation
-    min_displacement_px: float = 5.0  # a motion run that moves its part less than this is jitter or a bump
+    # Distances are metric: what a part does on the table. Algorithm 1 runs on the pixel tracks, so each distance is
+    # turned into pixels with ``px_per_m``, the demo's own scale at the parts' depth (pixels_per_metre: f / depth;
+    # DEFAULT_PX_PER_M, the default camera's 600 px at 0.95 m, where none is given). 1 cm ≈ 6.3 px there.
+    min_displacement_m: float = 0.0079  # a motion run that moves its part less than this is jitter or a bump
     settle_s: float = 0.2  # window after a run / procedure where rest positions are read
     threshold_step_fraction: float = 0.005  # Algorithm 1, step 4: Ŵ grows by this × max(W̄) per step
     reference_rule: Literal["energy", "energy+proximity"] = "energy+proximity"
-    # Pixel distances below are for the default camera (0.95 m, f = 600 px: 1 cm ≈ 6 px).
-    proximity_tie_px: float = 12.0  # candidates this close to the nearest one count as co-located
-    coaxial_px: float = 8.0  # an earlier O+ this close to its O⊥ sits on its axis (gear on shaft ≈ 5 px per cm)
+    proximity_tie_m: float = 0.019  # candidates this close (seen in the image) to the nearest one count as co-located
+    coaxial_m: float = 0.0127  # an earlier O+ this close to its O⊥ (in the image) sits on its axis
     merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
     trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
-    settle_radius_px: float = 4.0  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
+    settle_radius_m: float = 0.0063  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
     # longest loss still counted as motion, inside a motion run or as a whole hidden move (_motion_mask): longer
     # than a transport with the hand covering the part before the lift and after the release (seed 711: gear1 lost
     # for 5.2 s from the grasp to its seat; 4 s missed its procedure), shorter than a part sitting hidden (seed
@@ -101,13 +103,33 @@ class KineticEnergyConfig:
     # each began its procedure 12 frames before its lift, at the loss (_grasp_frames)
     hand_grasp_s: float = 0.3
     infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
+    px_per_m: float = 600.0 / 0.95  # image scale at the parts' depth (detect_procedures sets the demo's own)
+
+    # the metric distances in pixels of this demo's camera
+    @property
+    def min_displacement_px(self) -> float:
+        return self.min_displacement_m * self.px_per_m
+
+    @property
+    def proximity_tie_px(self) -> float:
+        return self.proximity_tie_m * self.px_per_m
+
+    @property
+    def coaxial_px(self) -> float:
+        return self.coaxial_m * self.px_per_m
+
+    @property
+    def settle_radius_px(self) -> float:
+        return self.settle_radius_m * self.px_per_m
 
     def __post_init__(self) -> None:
         positive = ("t_hat_s", "median_window_s", "sg_window_s", "max_gap_s", "noise_factor", "settle_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("min_floor_fraction", "min_pause_s", "min_displacement_px", "proximity_tie_px", "coaxial_px",
+        if not self.px_per_m > 0:
+            raise ValueError(f"KineticEnergyConfig.px_per_m must be > 0, got {self.px_per_m!r}")
+        for name in ("min_floor_fraction", "min_pause_s", "min_displacement_m", "proximity_tie_m", "coaxial_m",
                      "continuation_gap_s", "hand_grasp_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -651,6 +673,17 @@ def _fallback_threshold(w_total: np.ndarray, e_moving: np.ndarray, cfg: KineticE
     return best, best_thr
 
 
+def pixels_per_metre(poses: np.ndarray, valid: np.ndarray, K: np.ndarray) -> float:
+    """Image scale (px per metre, sideways) at the depth the parts were seen at: mean focal length / median depth of
+    every valid pose. A camera twice as far, or with half the focal length, shows a part's motion half as many
+    pixels; the segmentation's metric distances follow it (tests/imitation/test_segmentation.py pins it)."""
+    z = np.asarray(poses)[..., 2, 3][np.asarray(valid, bool)]
+    z = z[np.isfinite(z) & (z > 0)]
+    if len(z) == 0:
+        raise ValueError("pixels_per_metre: no valid pose with a positive depth")
+    return float(0.5 * (K[0][0] + K[1][1]) / np.median(z))
+
+
 def detect_procedures(
     pixels: np.ndarray,
     valid: np.ndarray,
@@ -659,8 +692,12 @@ def detect_procedures(
     config: KineticEnergyConfig | None = None,
     expected_procedures: int | None = None,
     predicted: np.ndarray | None = None,
+    px_per_m: float | None = None,
 ) -> Segmentation:
     """Algorithm 1: procedure intervals with O+ and O⊥ from pixel trajectories.
+
+    ``px_per_m``: the camera's image scale at the parts' depth (:func:`pixels_per_metre`), which turns the config's
+    metric distances into pixels; None keeps the config's (the default camera's).
 
     ``predicted`` (T, n) bool, optional: frames where a part's pixels are not measured but predicted (it was hidden
     in the hand and followed with the fingertips: Representation.carried); they are used as motion, and at a
@@ -670,6 +707,8 @@ def detect_procedures(
     ``expected_procedures`` only turns a different count into a clear SegmentationError (the caller decides).
     """
     cfg = config or KineticEnergyConfig()
+    if px_per_m is not None:
+        cfg = replace(cfg, px_per_m=float(px_per_m))
     log.debug("kinetic-energy segmentation with %s", cfg)
     labels = [str(x) for x in labels]
     if len(labels) != np.shape(valid)[1] or len(set(labels)) != len(labels):

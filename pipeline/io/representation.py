@@ -27,8 +27,8 @@ FIELDS = ("labels", "t", "pixels", "poses", "valid")
 # A carry (a part followed with the fingertips) that gives up without the part, which is next measured back within
 # this of where it was last measured before, carried nothing: the hand left without it (seed 711: after shaft1's
 # release the withdrawing hand was followed as "shaft1" for 2.3 s, 335 px away, and shaft1 was then re-found in its
-# hole, where it had been all along). Default camera: 1 cm ≈ 6 px; a tracker re-lock lands within ~6 px.
-CARRY_RETURN_PX = 10.0
+# hole, where it had been all along). Metric (camera-frame positions): a tracker re-lock lands within ~1 cm.
+CARRY_RETURN_M = 0.016
 CARRY_REST_FRAMES = 6  # measured frames whose median is "where it was" before / after the carry
 
 
@@ -62,7 +62,7 @@ class Representation:
     @property
     def carried(self) -> np.ndarray:
         """(T, n) bool: frames where a part was followed in the hand (never where it is valid), less the carries
-        the next measurement contradicts (:data:`CARRY_RETURN_PX`)."""
+        the next measurement contradicts (:data:`CARRY_RETURN_M`)."""
         if self.carried_pixels is None:
             return np.zeros(self.valid.shape, bool)
         c = np.isfinite(self.carried_pixels).all(axis=-1) & ~self.valid
@@ -82,9 +82,9 @@ class Representation:
         before, after = seen[seen < a][-CARRY_REST_FRAMES:], seen[seen >= b][:CARRY_REST_FRAMES]
         if not len(before) or not len(after) or after[0] == b:
             return False
-        p0 = np.median(self.pixels[before, j], axis=0)
-        back = np.linalg.norm(np.median(self.pixels[after, j], axis=0) - p0) <= CARRY_RETURN_PX
-        strayed = np.linalg.norm(self.carried_pixels[a:b, j] - p0, axis=1).max() > CARRY_RETURN_PX
+        p0 = np.median(self.poses[before, j, :3, 3], axis=0)
+        back = np.linalg.norm(np.median(self.poses[after, j, :3, 3], axis=0) - p0) <= CARRY_RETURN_M
+        strayed = np.linalg.norm(self.carried_poses[a:b, j, :3, 3] - p0, axis=1).max() > CARRY_RETURN_M
         return bool(back and strayed)
 
     def motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -305,7 +305,7 @@ def test_o_plus_track_wandering_after_it_came_to_rest_is_not_motion():
     moving[10:60] = True  # the wander's run bridged into the motion run
     a, b, _ = _trim(0, T, 0, moving, f, KineticEnergyConfig(), FPS)
     assert 10 <= a <= 13 and 37 <= b <= 41  # (the slowest min-jerk frames at its ends are below the floor too)
-    assert _trim(0, T, 0, moving, f, KineticEnergyConfig(settle_radius_px=0), FPS)[:2] == (10, 60)
+    assert _trim(0, T, 0, moving, f, KineticEnergyConfig(settle_radius_m=0), FPS)[:2] == (10, 60)
 
 
 def test_o_plus_lost_while_arriving_ends_inside_the_loss():
@@ -636,3 +636,30 @@ def test_a_loss_too_short_for_the_hand_to_move_the_part_holds_no_hidden_move(los
     procs = detect_procedures(pixels, valid, LABELS, FPS).procedures
     assert [(p.target, p.reference) for p in procs] == [g[2:] for g in demo.gt]
     assert abs(procs[1].i_start - a) <= 3 and abs(procs[1].i_end - b) <= 3
+
+
+def test_a_camera_with_twice_the_pixels_per_metre_finds_the_same_procedures():
+    """Distances that decide are metric: the same demo seen with twice the image scale (a camera half as far, or a
+    1280-px camera with twice the focal length) — every motion, bump and re-lock twice as many pixels — segments the
+    same once the scale is given (pixels_per_metre): every metric distance is twice as many pixels there."""
+    from pipeline.imitation.segmentation import pixels_per_metre
+
+    demo = make_demo(0)
+    base = run(demo)
+    cfg = KineticEnergyConfig()
+    big = replace(demo, pixels=2.0 * (demo.pixels - 320.0) + 320.0)
+    seg = detect_procedures(big.pixels, big.valid, LABELS, FPS, cfg, px_per_m=2 * cfg.px_per_m)
+    assert [(p.target, p.reference) for p in seg.procedures] == [(p.target, p.reference) for p in base.procedures]
+    for p, q in zip(seg.procedures, base.procedures):
+        assert abs(p.i_start - q.i_start) <= 1 and abs(p.i_end - q.i_end) <= 1
+    assert not seg.moving[:, LABELS.index("gear3")][: demo.gt[5][0]].any()
+    wide = replace(cfg, px_per_m=2 * cfg.px_per_m)
+    for name in ("min_displacement", "proximity_tie", "coaxial", "settle_radius"):
+        assert getattr(wide, f"{name}_px") == pytest.approx(2 * getattr(cfg, f"{name}_px"))
+        assert getattr(cfg, f"{name}_px") == pytest.approx(getattr(cfg, f"{name}_m") * 600 / 0.95)
+    # the scale of a camera: focal length over the parts' median depth
+    poses = np.broadcast_to(np.eye(4), (10, 2, 4, 4)).copy()
+    poses[..., 2, 3] = [0.8, 1.2]
+    valid = np.ones((10, 2), bool)
+    valid[:, 1] = False
+    assert pixels_per_metre(poses, valid, np.diag([600.0, 600.0, 1.0])) == pytest.approx(750.0)

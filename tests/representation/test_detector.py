@@ -164,6 +164,20 @@ def test_detector_api_returns_detections_in_original_pixels(tmp_path):
         det.detect(img.astype(np.float32))
 
 
+def test_a_frame_larger_than_the_input_size_is_not_shrunk(tmp_path):
+    """A 1280x720 camera with a 600 px focal length shows the parts as large as the training camera: the frame runs
+    at its own scale (padded to 736x1280), boxes come back in its pixels; a smaller frame still uses the input size."""
+    det = Detector.load(_random_weights(tmp_path))
+    assert det.run_hw((720, 1280)) == (736, 1280)
+    h, w = det.input_hw
+    assert det.run_hw((h, w)) == det.run_hw((h // 2, w // 2)) == (h, w)
+    x, ratios = det.preprocess([np.zeros((720, 1280, 3), np.uint8)])
+    assert tuple(x.shape[-2:]) == (736, 1280) and ratios == [1.0]
+    img = np.random.default_rng(1).integers(0, 255, (720, 1280, 3), dtype=np.uint8)
+    boxes = np.stack([d.box for d in det.detect(img, score_thr=0.0)])
+    assert (boxes[:, [0, 2]] <= 1280).all() and (boxes[:, [1, 3]] <= 720).all() and boxes[:, 2].max() > 640
+
+
 def test_fused_inference_matches_the_unfused_model(tmp_path):
     model, _ = load_weights(_random_weights(tmp_path))
     x = torch.rand(1, 3, 96, 128) * 255

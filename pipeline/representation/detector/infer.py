@@ -200,11 +200,22 @@ class Detector:
         model, info = load_weights(Path(path), expect_model)
         return cls(model, info["input_hw"], info["model"], info["meta"], backend, plate_zoom)
 
+    def run_hw(self, hw: tuple[int, int]) -> tuple[int, int]:
+        """Letterbox size for a frame of ``hw``: the model's input size, or for a larger frame its own size padded to
+        a multiple of 32 (no downscaling). The network learned the parts at the size a 600 px focal length shows them
+        from about a metre; fitting a 1280x720 frame of a camera with that focal length into 640x480 would halve
+        them (a mounted shaft's stub to ~4 px). tests/representation/test_detector_infer.py pins it."""
+        if hw[0] <= self.input_hw[0] and hw[1] <= self.input_hw[1]:
+            return self.input_hw
+        return -(-hw[0] // 32) * 32, -(-hw[1] // 32) * 32
+
     def preprocess(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[float]]:
         batch, ratios = [], []
+        sizes = [self.run_hw(img.shape[:2]) for img in images]
+        hw = (max(s[0] for s in sizes), max(s[1] for s in sizes))  # one batch, one size
         for img in images:
             _check_image(img)
-            lb, r = letterbox(img, self.input_hw)
+            lb, r = letterbox(img, hw)
             batch.append(lb)
             ratios.append(r)
         return _nchw(np.stack(batch)), ratios

@@ -1,0 +1,206 @@
+"""Population benchmark (DESIGN.md ``people``): segmentation and chain over many persons and cameras.
+
+    $ python cli.py bench people --json runs/bench/people.json
+    $ PEOPLE_BENCH_DEMOS=6 python cli.py bench people --seed 9 --json runs/scratch/people_dev.json  # a small set
+    $ PEOPLE_BENCH_EXEC_CASES=3 python cli.py bench people ...   # + execute skills of three persons, 3 layouts each
+
+Protocol:
+* Test demos are drawn with ``--seed`` s as seeds 30000 + 1000 s + k (fresh: a block not used while developing).
+  Demo k has style STYLES[k % 6] and camera CAMERAS[(k + k // 12) % 4]: any 12 consecutive demos give every style
+  twice and every camera three times, 24 give every style on every camera; each style has as many general as
+  clutter layouts; orders are drawn among the valid assembly orders.
+* ``DEV_DEMOS`` further demos (k = 100, 101, ...; random persons, cycling cameras) tune each peer's one main
+  parameter, as in ``bench segmentation``; ours runs with its defaults.
+* Ours is the whole ``learn`` (segmentation, chain and goals, grasps, DMPs): a learn that fails counts as mIoU 0 and
+  a wrong chain. Peers read the same representation pixel tracks as ours.
+* Rows: all demos, each style, each camera. Optionally (``EXEC_CASES`` > 0) the skills of the first demo of three
+  styles (brisk, no_pause, hesitant; default camera) are executed closed loop on ``EXEC_CASES`` general layouts
+  each (seeds 7600+).
+Recordings and representations are cached under runs/bench_cache/people/ (a rerun costs only the scoring).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.bench.segmentation import OURS, _gt, prepared_demo, random_order
+from pipeline.bench.versions import perception_version
+from pipeline.errors import UserError
+from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
+from pipeline.product import ROOT
+from pipeline.scoring_segmentation import LabelledInterval, miou, score_segmentation
+from pipeline.sim.camera import CAMERAS
+
+CACHE = ROOT / "runs" / "bench_cache" / "people"
+N_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEMOS", 24))
+DEV_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEV", 3))
+EXEC_CASES = int(os.environ.get("PEOPLE_BENCH_EXEC_CASES", 0))
+WORKERS = int(os.environ.get("PEOPLE_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
+FIRST_SEED = 30000
+STYLES = ("brisk", "no_pause", "hurried", "slow", "hesitant", "random")
+EXEC_STYLES = ("brisk", "no_pause", "hesitant")
+
+
+def demo_plan(seed: int, k: int) -> dict:
+    rng = np.random.default_rng([seed, k, 20])
+    cams = list(CAMERAS)
+    if k >= 100:  # development demos for the peers' tuning
+        style, cam, clutter = "random", cams[(k - 100) % len(cams)], k % 2 == 1
+    else:
+        style, cam, clutter = STYLES[k % len(STYLES)], cams[(k + k // 12) % len(cams)], k % 12 >= 6
+    return {"seed": FIRST_SEED + 1000 * seed + k, "person": style, "camera": cam, "order": random_order(rng),
+            "layout": "clutter" if clutter else "general"}
+
+
+def _prepare(plan: dict) -> dict:
+    """Record + replay one demo (cached) in a worker process."""
+    import torch
+
+    torch.set_num_threads(1)
+    demo, _ = prepared_demo(plan, CACHE)
+    return plan
+
+
+def _learned(demo: Path, rep_path: Path) -> tuple[list[LabelledInterval], str | None]:
+    """Ours: the whole ``learn``; its procedures, or [] and the one-line error a user would see."""
+    from pipeline.imitation.learn import learn
+
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            skill = learn(demo, Path(tmp) / "skill", repr_path=rep_path, progress=False)
+        except UserError as e:
+            return [], str(e)
+    return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in _procs(skill)], None
+
+
+def _procs(skill):
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(**{k: p[k] for k in ("i_start", "i_end", "target", "reference")})
+            for p in skill.segmentation["procedures"]]
+
+
+def _group_rows(per_demo: list[dict], key: str) -> list[dict]:
+    out = []
+    for value in dict.fromkeys(d[key] for d in per_demo):
+        ds = [d for d in per_demo if d[key] == value]
+        row = {"group": f"{key}={value}", "demos": len({d["seed"] for d in ds}), "methods": {}}
+        for name in dict.fromkeys(d["method"] for d in ds):
+            m = [d for d in ds if d["method"] == name]
+            row["methods"][name] = {k: float(np.mean([d[k] for d in m])) for k in ("miou", "recall")}
+            row["methods"][name]["min_miou"] = float(min(d["miou"] for d in m))
+            if name == OURS:
+                row["methods"][name]["chain_correct"] = float(np.mean([d["chain_correct"] for d in m]))
+                row["methods"][name]["learn_failures"] = sum(d["learn_error"] is not None for d in m)
+        out.append(row)
+    return out
+
+
+def run(seed: int = 0) -> dict:
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
+    plans = [demo_plan(seed, 100 + k) for k in range(DEV_DEMOS)] + [demo_plan(seed, k) for k in range(N_DEMOS)]
+    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+        list(tqdm(pool.map(_prepare, plans), total=len(plans), desc="demos (record + replay, cached)", unit="demo"))
+    data = []
+    for plan in plans:
+        demo, rep = prepared_demo(plan, CACHE)
+        fps = float(json.loads((demo / "camera.json").read_text())["fps"])
+        data.append((plan, demo, rep, fps, _gt(demo)))
+    dev, test = data[:DEV_DEMOS], data[DEV_DEMOS:]
+    xs = [baseline_input(*rep.motion()[::2], fps) for _, _, rep, fps, _ in data]
+    tuned = {m: tune(m, None, [DevDemo(xs[k], [(g.i_start, g.i_end) for g in d[4]]) for k, d in enumerate(dev)],
+                     miou) for m in METHODS}
+    per_demo = []
+    for k, (plan, demo, rep, fps, gt) in enumerate(tqdm(test, desc="learn + score", unit="demo")):
+        n = len(rep.t)
+        base = {"seed": plan["seed"], "person": plan["person"], "camera": plan["camera"], "layout": plan["layout"]}
+        pred, err = _learned(demo, _rep_path(plan))
+        s = score_segmentation(gt, pred, n, chain=True)
+        per_demo.append({**base, "method": OURS, "miou": s.miou, "recall": s.recall,
+                         "chain_correct": bool(s.chain_correct), "learn_error": err,
+                         "demo_s": n / fps})
+        for name in METHODS:
+            s = score_segmentation([(g.i_start, g.i_end) for g in gt], segment(name, xs[DEV_DEMOS + k],
+                                                                              tuned[name].param), n)
+            per_demo.append({**base, "method": name, "miou": s.miou, "recall": s.recall})
+    rows = _group_rows([{**d, "all": "all"} for d in per_demo], "all")
+    rows += _group_rows(per_demo, "person") + _group_rows(per_demo, "camera")
+    result = {"demos": len(test), "dev_demos": len(dev), "rows": rows, "per_demo": per_demo,
+              "test_plans": [d[0] for d in test], "dev_plans": [d[0] for d in dev],
+              "tuned": {m: {METHODS[m].param: tuned[m].param} for m in METHODS},
+              "perception_version": perception_version()}
+    ours = [d for d in per_demo if d["method"] == OURS]
+    result["learn_failures"] = [{"seed": d["seed"], "person": d["person"], "camera": d["camera"],
+                                 "error": d["learn_error"]} for d in ours if d["learn_error"]]
+    result["best_in_every_row"] = all(max(r["methods"], key=lambda m: r["methods"][m]["miou"]) == OURS
+                                      for r in rows)
+    if EXEC_CASES > 0:
+        result["execute"] = _execute(seed, test)
+    return result
+
+
+def _rep_path(plan: dict) -> Path:
+    return CACHE / _name(plan) / f"repr_{perception_version()}" / "representation.npz"
+
+
+def _name(plan: dict) -> str:
+    from pipeline.bench.segmentation import demo_name
+
+    return demo_name(plan)
+
+
+def _execute(seed: int, test: list) -> dict:
+    """Skills of three persons (their first demo on the default camera), each run on EXEC_CASES general layouts."""
+    from pipeline.imitation.learn import learn
+    from pipeline.reproduction.batch import run_execute
+
+    out = {}
+    for style in EXEC_STYLES:
+        picks = [d for d in test if d[0]["person"] == style and d[0]["camera"] == "default"]
+        if not picks:
+            continue
+        plan, demo = picks[0][0], picks[0][1]
+        skill = CACHE / _name(plan) / "skill"
+        try:
+            if not (skill / "skill.json").is_file():
+                learn(demo, skill, force=True, repr_path=_rep_path(plan), progress=False)
+        except UserError as e:
+            out[style] = {"seed": plan["seed"], "learn_error": str(e), "procedures": 0, "successes": 0}
+            continue
+        rep = run_execute(skill, CACHE / _name(plan) / "exec", cases=EXEC_CASES, seed=7600 + 10 * seed,
+                          scenario="general", force=True)
+        succ = [p.success for c in rep.cases for p in c.procedures]
+        out[style] = {"seed": plan["seed"], "cases": len(rep.cases), "procedures": len(succ),
+                      "successes": int(sum(succ)), "success_rate": float(np.mean(succ)) if succ else 0.0,
+                      "reasons": [f"{c.seed} {p.target}: {p.reason}" for c in rep.cases for p in c.procedures
+                                  if not p.success]}
+    tot = [v for v in out.values() if "cases" in v]
+    n = sum(v["procedures"] for v in tot)
+    out["all"] = {"procedures": n, "successes": sum(v["successes"] for v in tot),
+                  "success_rate": sum(v["successes"] for v in tot) / n if n else 0.0}
+    return out
+
+
+def rows(result: dict) -> tuple[list[str], list[list]]:
+    peers = [m for m in METHODS]
+    headers = ["rows", "demos", "ours mIoU", "min", "recall", "chain", "learn fail", *[f"{m}" for m in peers]]
+    out = []
+    for r in result["rows"]:
+        o = r["methods"][OURS]
+        out.append([r["group"], r["demos"], f"{o['miou']:.3f}", f"{o['min_miou']:.3f}", f"{o['recall']:.3f}",
+                    f"{o['chain_correct']:.2f}", o["learn_failures"],
+                    *[f"{r['methods'][m]['miou']:.3f}" for m in peers]])
+    if "execute" in result:
+        for style, v in result["execute"].items():
+            out.append([f"execute {style}", v.get("cases", ""), "", "", "", "", "",
+                        f"{v['successes']}/{v['procedures']}", *[""] * (len(peers) - 1)])
+    return headers, out
