@@ -84,10 +84,15 @@ def _gt(demo: Path) -> list[LabelledInterval]:
     return [LabelledInterval(p["i_start"], p["i_end"], p["target"], p["reference"]) for p in d["procedures"]]
 
 
-def _ours(rep: Representation, fps: float) -> list[LabelledInterval]:
+def camera_K(demo: Path) -> np.ndarray:
+    c = json.loads((demo / "camera.json").read_text())
+    return np.array([[c["fx"], 0.0, c["cx"]], [0.0, c["fy"], c["cy"]], [0.0, 0.0, 1.0]])
+
+
+def _ours(rep: Representation, fps: float, K: np.ndarray | None = None) -> list[LabelledInterval]:
     """What ``learn`` does (chain.procedure_chain): Algorithm 1, each part moved once, O⊥ checked in 3-D."""
     try:
-        _, procs = procedure_chain(rep, fps)
+        _, procs = procedure_chain(rep, fps, K=K)
     except SegmentationError:
         return []
     return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in procs]
@@ -110,10 +115,10 @@ def run(seed: int = 0) -> dict:
     per_demo = []
     for name in [OURS, *METHODS]:
         scores = []
-        for k, (plan, _demo, rep, fps, gt) in enumerate(test):
+        for k, (plan, demo, rep, fps, gt) in enumerate(test):
             n = len(rep.t)
             if name == OURS:
-                s = score_segmentation(gt, _ours(rep, fps), n, chain=True)
+                s = score_segmentation(gt, _ours(rep, fps, camera_K(demo)), n, chain=True)
             else:
                 pred = segment(name, xs[DEV_DEMOS + k], tuned[name].param)
                 s = score_segmentation([(g.i_start, g.i_end) for g in gt], pred, n)

@@ -445,6 +445,13 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
                 p_end, hidden_s = rest, hidden_s + k_out / fps
         disp = np.linalg.norm(p_end - p_start)
         moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
+        # … or carried far and back: a person who lifts a part and puts it down again where it stood before grasping
+        # it anew moves it centimetres (the lift) for a net few millimetres; a bump or the jitter of a covered part
+        # strays a few millimetres (test_a_part_put_down_and_grasped_again_is_one_procedure)
+        seen = known[a:b]
+        if not moved and seen.any() and np.isfinite(p_start).all():
+            away = np.linalg.norm(pos[a:b][seen] - p_start, axis=1).max()
+            moved = bool(away >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px)
         # a loss inside the run is no evidence of motion; one the part left displaced is (seed 311: gear2 hidden
         # by the hand from its lift to above shaft2, seen for 0.2 s before the pause there: a 0.2 s run, kept)
         seen_s = f.known[a:b, j].sum() / fps + hidden_s
@@ -577,8 +584,12 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
         l0 = a + losses[0][0]
         a = l1 - _onset_after_grasp(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l1], fps, l1 - l0, cfg)
     else:
+        # … before the first frame it was farther than a re-lock: a part lifted and put down again beside where it
+        # stood, then grasped anew, left at that lift (test_a_part_put_down_and_grasped_again_is_one_procedure)
         rest = known & (e <= f.noise_floor[tgt]) & (off_start <= r)
-        if len(near := np.flatnonzero(rest[a:mid])):
+        away = np.flatnonzero(off_start[a:mid] > relock)
+        hi = a + int(away[0]) if len(away) else mid
+        if len(near := np.flatnonzero(rest[a:hi])):
             a = a + int(near[-1]) + 1
     return (a, b, tgt) if b > a else (a0, b0, tgt)  # (a part seen only inside one loss: no edge evidence)
 

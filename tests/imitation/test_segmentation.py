@@ -663,3 +663,34 @@ def test_a_camera_with_twice_the_pixels_per_metre_finds_the_same_procedures():
     valid = np.ones((10, 2), bool)
     valid[:, 1] = False
     assert pixels_per_metre(poses, valid, np.diag([600.0, 600.0, 1.0])) == pytest.approx(750.0)
+
+
+def test_a_part_put_down_and_grasped_again_is_one_procedure():
+    """A person lifts shaft1, puts it back down 2 px (3 mm) from where it stood, lets go, grasps it again 0.8 s later
+    and carries it to the plate: one procedure from the first lift to the seat. The put-down's net displacement is
+    below min_displacement, but the lift carried the part 50 px (8 cm) away: a motion, not a bump."""
+    rng = np.random.default_rng(4)
+    j = LABELS.index("shaft1")
+    rest = np.array(REST_UV["shaft1"], float)
+    goal = np.array(REST_UV["baseplate"], float) + (-5.0, -15.0)
+    segs = [(30, None), (36, "down"), (24, None), (48, "carry"), (60, None)]
+    T = sum(k for k, _ in segs)
+    pixels = np.tile(np.array([REST_UV[lab] for lab in LABELS], float), (T, 1, 1))
+    i, now = 0, rest.copy()
+    for k, what in segs:
+        if what == "down":  # up 50 px and back down beside where it stood
+            s = np.linspace(0, 1, k)
+            end = rest + (2.0, 0.0)
+            path = rest + min_jerk(k)[:, None] * (end - rest) + np.c_[np.zeros(k), -50 * np.sin(np.pi * s)]
+        elif what == "carry":
+            path = now + min_jerk(k)[:, None] * (goal - now)
+        else:
+            path = np.tile(now, (k, 1))
+        pixels[i:i + k, j] = path
+        now = path[-1]
+        i += k
+    pixels += rng.normal(scale=0.5, size=pixels.shape)
+    seg = detect_procedures(pixels, np.ones((T, len(LABELS)), bool), LABELS, FPS, KineticEnergyConfig())
+    assert [(p.target, p.reference) for p in seg.procedures] == [("shaft1", "baseplate")]
+    p = seg.procedures[0]
+    assert abs(p.i_start - 30) <= 3 and abs(p.i_end - 138) <= 3, (p.i_start, p.i_end)
