@@ -35,3 +35,38 @@ def test_detector_rows_name_the_backend_and_the_plate_zoom():
     _, out = det_rows(old)
     assert any("640x480, torch, 2 threads" in row[0] for row in out)
     assert not any("PyTorch backend" in row[0] for row in out)
+
+
+def test_people_plans_cover_every_style_on_every_camera_with_both_layouts():
+    from collections import Counter
+
+    from pipeline.bench.people import STYLES, demo_plan
+    from pipeline.sim.camera import CAMERAS
+
+    plans = [demo_plan(0, k) for k in range(24)]
+    assert Counter((p["person"], p["camera"]) for p in plans) == Counter({(s, c): 1 for s in STYLES for c in CAMERAS})
+    for s in STYLES:
+        assert Counter(p["layout"] for p in plans if p["person"] == s) == {"general": 2, "clutter": 2}
+    first12 = Counter(p["camera"] for p in plans[:12])
+    assert set(first12.values()) == {3}
+    dev, default = [demo_plan(0, 100 + k) for k in range(3)], [demo_plan(0, 200 + k) for k in range(4)]
+    seeds = [p["seed"] for p in plans + dev + default]
+    assert len(set(seeds)) == len(seeds) and {p["seed"] for p in plans}.isdisjoint(demo_plan(1, k)["seed"]
+                                                                                    for k in range(24))
+    assert all(p["person"] == p["camera"] == "default" for p in default)
+
+
+def test_people_rows_count_a_learn_failure_as_zero_and_ours_per_group():
+    from pipeline.bench.people import _group_rows
+
+    per_demo = [{"seed": 1, "person": "brisk", "camera": "default", "method": "kinetic_energy", "miou": 0.0,
+                 "recall": 0.0, "chain_correct": False, "learn_error": "procedure 3 ..."},
+                {"seed": 2, "person": "brisk", "camera": "far_flat", "method": "kinetic_energy", "miou": 0.9,
+                 "recall": 1.0, "chain_correct": True, "learn_error": None},
+                {"seed": 1, "person": "brisk", "camera": "default", "method": "pelt", "miou": 0.5, "recall": 0.5},
+                {"seed": 2, "person": "brisk", "camera": "far_flat", "method": "pelt", "miou": 0.6, "recall": 0.6}]
+    (row,) = _group_rows(per_demo, "person")
+    assert row["group"] == "person=brisk" and row["demos"] == 2
+    o = row["methods"]["kinetic_energy"]
+    assert o["miou"] == 0.45 and o["min_miou"] == 0.0 and o["chain_correct"] == 0.5 and o["learn_failures"] == 1
+    assert [r["group"] for r in _group_rows(per_demo, "camera")] == ["camera=default", "camera=far_flat"]

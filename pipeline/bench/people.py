@@ -11,6 +11,8 @@ Protocol:
   clutter layouts; orders are drawn among the valid assembly orders.
 * ``DEV_DEMOS`` further demos (k = 100, 101, ...; random persons, cycling cameras) tune each peer's one main
   parameter, as in ``bench segmentation``; ours runs with its defaults.
+* ``DEFAULT_DEMOS`` demos of the default person on the default camera (k = 200, ...) check that its figures hold;
+  they are scored (row person=default) but are not part of the population's "all" row.
 * Ours is the whole ``learn`` (segmentation, chain and goals, grasps, DMPs): a learn that fails counts as mIoU 0 and
   a wrong chain. Peers read the same representation pixel tracks as ours.
 * Rows: all demos, each style, each camera. Optionally (``EXEC_CASES`` > 0) the skills of the first demo of three
@@ -39,6 +41,7 @@ from pipeline.sim.camera import CAMERAS
 CACHE = ROOT / "runs" / "bench_cache" / "people"
 N_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEMOS", 24))
 DEV_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEV", 3))
+DEFAULT_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEFAULT", 4))  # the default person on the default camera
 EXEC_CASES = int(os.environ.get("PEOPLE_BENCH_EXEC_CASES", 0))
 WORKERS = int(os.environ.get("PEOPLE_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
 FIRST_SEED = 30000
@@ -49,7 +52,9 @@ EXEC_STYLES = ("brisk", "no_pause", "hesitant")
 def demo_plan(seed: int, k: int) -> dict:
     rng = np.random.default_rng([seed, k, 20])
     cams = list(CAMERAS)
-    if k >= 100:  # development demos for the peers' tuning
+    if k >= 200:  # the default person, as before the population: its figures must not drop
+        style, cam, clutter = "default", "default", k % 2 == 1
+    elif k >= 100:  # development demos for the peers' tuning
         style, cam, clutter = "random", cams[(k - 100) % len(cams)], k % 2 == 1
     else:
         style, cam, clutter = STYLES[k % len(STYLES)], cams[(k + k // 12) % len(cams)], k % 12 >= 6
@@ -107,7 +112,8 @@ def run(seed: int = 0) -> dict:
 
     from tqdm import tqdm
 
-    plans = [demo_plan(seed, 100 + k) for k in range(DEV_DEMOS)] + [demo_plan(seed, k) for k in range(N_DEMOS)]
+    plans = ([demo_plan(seed, 100 + k) for k in range(DEV_DEMOS)] + [demo_plan(seed, k) for k in range(N_DEMOS)]
+             + [demo_plan(seed, 200 + k) for k in range(DEFAULT_DEMOS)])
     with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
         list(tqdm(pool.map(_prepare, plans), total=len(plans), desc="demos (record + replay, cached)", unit="demo"))
     data = []
@@ -132,7 +138,7 @@ def run(seed: int = 0) -> dict:
             s = score_segmentation([(g.i_start, g.i_end) for g in gt], segment(name, xs[DEV_DEMOS + k],
                                                                               tuned[name].param), n)
             per_demo.append({**base, "method": name, "miou": s.miou, "recall": s.recall})
-    rows = _group_rows([{**d, "all": "all"} for d in per_demo], "all")
+    rows = _group_rows([{**d, "all": "all"} for d in per_demo if d["person"] != "default"], "all")
     rows += _group_rows(per_demo, "person") + _group_rows(per_demo, "camera")
     result = {"demos": len(test), "dev_demos": len(dev), "rows": rows, "per_demo": per_demo,
               "test_plans": [d[0] for d in test], "dev_plans": [d[0] for d in dev],
