@@ -3,6 +3,7 @@
     $ python cli.py bench people --json runs/bench/people.json
     $ PEOPLE_BENCH_DEMOS=6 python cli.py bench people --seed 9 --json runs/scratch/people_dev.json  # a small set
     $ PEOPLE_BENCH_EXEC_CASES=3 python cli.py bench people ...   # + execute skills of three persons, 3 layouts each
+    $ PEOPLE_BENCH_PREPARE_ONLY=1 python cli.py bench people ...  # record + replay only; a later run scores
 
 Protocol:
 * Test demos are drawn with ``--seed`` s as seeds 30000 + 1000 s + k (fresh: a block not used while developing).
@@ -43,6 +44,9 @@ N_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEMOS", 24))
 DEV_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEV", 3))
 DEFAULT_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEFAULT", 4))  # the default person on the default camera
 EXEC_CASES = int(os.environ.get("PEOPLE_BENCH_EXEC_CASES", 0))
+# record + replay only (the long part), and score in a later run from the cache: the scoring then runs once, with
+# the code as it is at that time
+PREPARE_ONLY = bool(int(os.environ.get("PEOPLE_BENCH_PREPARE_ONLY", 0)))
 WORKERS = int(os.environ.get("PEOPLE_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
 FIRST_SEED = 30000
 STYLES = ("brisk", "no_pause", "hurried", "slow", "hesitant", "random")
@@ -116,6 +120,8 @@ def run(seed: int = 0) -> dict:
              + [demo_plan(seed, 200 + k) for k in range(DEFAULT_DEMOS)])
     with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
         list(tqdm(pool.map(_prepare, plans), total=len(plans), desc="demos (record + replay, cached)", unit="demo"))
+    if PREPARE_ONLY:
+        return {"prepared": len(plans), "plans": plans, "rows": []}
     data = []
     for plan in plans:
         demo, rep = prepared_demo(plan, CACHE)
@@ -197,6 +203,8 @@ def _execute(seed: int, test: list) -> dict:
 
 
 def rows(result: dict) -> tuple[list[str], list[list]]:
+    if "prepared" in result:
+        return ["prepared demos"], [[result["prepared"]]]
     peers = [m for m in METHODS]
     headers = ["rows", "demos", "ours mIoU", "min", "recall", "chain", "learn fail", *[f"{m}" for m in peers]]
     out = []

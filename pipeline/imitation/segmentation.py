@@ -102,6 +102,8 @@ class KineticEnergyConfig:
     # closes in 0.3 s; a person's grasp takes 0.2-0.5 s). Seed 909: gear3 and gear1, hidden as the hand arrived,
     # each began its procedure 12 frames before its lift, at the loss (_grasp_frames)
     hand_grasp_s: float = 0.3
+    # fingers opening to let go of a part take at least this long (the quickest person of pipeline/sim/people.py)
+    hand_release_s: float = 0.15
     infer_in_losses: bool = True  # a motion seen from a loss's end began inside the loss (_motion_mask)
     px_per_m: float = 600.0 / 0.95  # image scale at the parts' depth (detect_procedures sets the demo's own)
 
@@ -130,7 +132,7 @@ class KineticEnergyConfig:
         if not self.px_per_m > 0:
             raise ValueError(f"KineticEnergyConfig.px_per_m must be > 0, got {self.px_per_m!r}")
         for name in ("min_floor_fraction", "min_pause_s", "min_displacement_m", "proximity_tie_m", "coaxial_m",
-                     "continuation_gap_s", "hand_grasp_s"):
+                     "continuation_gap_s", "hand_grasp_s", "hand_release_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 < self.threshold_step_fraction < 1:
@@ -224,6 +226,11 @@ class Segmentation:
     @property
     def t(self) -> np.ndarray:
         return np.arange(len(self.energy_total)) / self.fps
+
+
+def _filter_half_frames(cfg: KineticEnergyConfig, fps: float) -> int:
+    """Half the longer of the median and Savitzky–Golay windows, in frames: how far a jump in the track smears."""
+    return int(np.ceil(0.5 * max(cfg.median_window_s, cfg.sg_window_s) * fps))
 
 
 def _clearance_frames(cfg: KineticEnergyConfig, fps: float) -> int:
@@ -557,7 +564,10 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     # 4.6 px above its seat, the tracker converging onto it over 6 frames; with the settle radius the procedure
     # lasted until the re-lock had settled, 22 frames past the release)
     relock = max(r, CONTINUATION_FACTOR * cfg.min_displacement_px)
-    if ends and a + ends[-1][1] < b and np.all(off_end[a + ends[-1][1] : b] <= relock):
+    # (after the filters' transient: the median and Savitzky–Golay windows straddle the jump from the in-hand
+    # prediction, which followed the withdrawing hand, to the part re-found where it was let go)
+    settle = a + (ends[-1][1] if ends else 0) + _filter_half_frames(cfg, fps)
+    if ends and a + ends[-1][1] < b and np.all(off_end[min(settle, b - 1) : b] <= relock):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
         # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
@@ -569,6 +579,14 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
         # ended the procedure 20 frames late): no kinematic estimate
         if l0 == a or (predicted is not None and predicted[l0:l1, tgt].any()):
             b = max(l0, clear)
+            # the prediction follows the fingertips: once it leaves the place where the part is re-found the hand has
+            # let go, at least the quickest fingers' opening (hand_release_s) before — a slow person's hand clears
+            # the part later than hand_clearance_s after the release
+            # (test_a_part_let_go_ends_before_the_prediction_leaves_with_the_hand)
+            if predicted is not None:
+                near = np.flatnonzero(predicted[l0:l1, tgt] & (off_end[l0:l1] <= relock))
+                if len(near):
+                    b = min(b, max(l0 + 1, l0 + int(near[-1]) + 1 - int(round(cfg.hand_release_s * fps))))
         else:
             b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
                     clear)

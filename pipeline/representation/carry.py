@@ -21,11 +21,16 @@ detector does. The fingertip marks stay in view most of the time, so:
   (``empty_visible`` of its surface unoccluded) and the depth image confirming less than ``empty_depth_fit``
   of that surface — is it reported as carried. This keeps a part the hand merely covers (a shaft a gear is
   being put on) from being dragged along with the retreating hand; a carry not confirmed within
-  ``confirm_within`` frames is dropped.
+  ``confirm_within_s`` is dropped.
 * **end**: the part fits at its old place again before confirmation (the hand only passed over it); the
   fingers open by more than ``release_open_m`` for ``release_frames`` frames (both tips seen; released: the
-  tracker goes on from the pose where the hand let go); the hand is not seen for ``max_unseen`` frames; or it
-  has lasted ``max_frames`` (6 s: longer than any transport, a bound on a wrong association).
+  tracker goes on from the pose where the hand let go); the hand is not seen for ``max_unseen_s``; or it
+  has lasted ``max_s`` (a bound on a wrong association).
+
+Times are seconds, bounds that cover the population of demonstrators (pipeline/sim/people.py), turned into frames
+with the recording's rate: the slowest person closes the fingers in 0.6 s and lifts a part clear of its place in
+about 1 s (confirm within 2 s), and carries a part from its grasp to its release in up to ~13 s (twice the default
+person's phases, a hesitation and a correction on the way: max 15 s).
 
 The prediction is not a measurement: the representation keeps it apart (``carried_*`` fields), never in
 ``poses``/``valid``. Segmentation reads it as the part's pixel trajectory while it is hidden in the hand.
@@ -57,16 +62,17 @@ class Carry:
 
 class HandCarry:
     def __init__(self, K: np.ndarray, assoc_margin_m: float = 0.02, recent_frames: int = 3,
-                 release_open_m: float = 0.012, max_unseen: int = 30, search_px: float = 90.0,
+                 release_open_m: float = 0.012, max_unseen_s: float = 1.0, search_px: float = 90.0,
                  empty_visible: float = 0.6, empty_depth_fit: float = 0.2, release_frames: int = 3,
-                 confirm_within: int = 30, max_frames: int = 180):
+                 confirm_within_s: float = 2.0, max_s: float = 15.0, fps: float = 30.0):
         self.K = np.asarray(K, float)
+        max_unseen, confirm_within, max_frames = (int(round(x * fps)) for x in (max_unseen_s, confirm_within_s, max_s))
         self.assoc_margin_m, self.recent_frames = assoc_margin_m, recent_frames
         self.release_open_m, self.max_unseen, self.search_px = release_open_m, max_unseen, search_px
         self.active: dict[str, Carry] = {}
         self.predicted: dict[str, np.ndarray] = {}  # confirmed carries of the last frame: T_cam_part
         self.release_frames, self.confirm_within = release_frames, confirm_within
-        self.max_frames = max_frames  # a safety bound: no transport in a demonstration takes 6 s
+        self.max_frames = max_frames  # a safety bound on a wrong association
         # the resting place counts as seen empty when this much of the part's surface there is unoccluded and the
         # depth image confirms less than empty_depth_fit of it (geometry only: colour contrast is no evidence)
         self.empty_visible, self.empty_depth_fit = empty_visible, empty_depth_fit

@@ -71,7 +71,7 @@ class Perception:
         self.clock = 0  # frame index, set by the caller (replay): init_events are (clock, label)
         self.init_events: list[tuple[int, str]] = []
         # video (step): a part hidden in the demonstrator's hand follows the fingertips (carry.py)
-        self.carry = HandCarry(camera.K) if follow_hand else None
+        self.carry = HandCarry(camera.K, fps=camera.fps) if follow_hand else None
 
     @property
     def detect(self) -> Callable:
@@ -139,6 +139,9 @@ class Perception:
             self.carry.before_track(rgb, depth_m, self.trackers)
         for t in self.trackers.values():
             t.track(frame)
+        for p in self.same_place():  # one of two look-alikes sits on the other: find it again
+            t = self.trackers[p]
+            t.valid, t.lost_frames = False, max(t.lost_frames, 2)
         self._since_detect += 1
         lost = [p for p, t in self.trackers.items() if t.T is not None and t.lost]
         # not found yet, or hidden for a while (it may have moved meanwhile): look again now and then
@@ -161,6 +164,23 @@ class Perception:
         if self.carry is not None:
             self.carry.after_track(frame, rgb, depth_m, self.trackers)
         return self.trackers
+
+    def same_place(self) -> list[str]:
+        """Parts of one kind (two shafts, two gears) tracked in one place: two rigid parts cannot be, so the track
+        with the lower quality has locked onto its look-alike (a shaft carried under the hand, its tracker dragged
+        onto the other shaft standing in the plate, 46 mm from where it really went). Centres closer than half the
+        smaller part's smallest extent (7 mm for the shafts, 5 mm for the gears: stacked gears are a thickness
+        apart). tests/representation/test_tracker.py pins it."""
+        out = []
+        valid = [(p, t) for p, t in self.trackers.items() if t.valid and t.T is not None]
+        for k, (p, a) in enumerate(valid):
+            for q, b in valid[k + 1:]:
+                if p.rstrip("0123456789") != q.rstrip("0123456789"):
+                    continue
+                ca, cb = a.T[:3, :3] @ a.model.centre + a.T[:3, 3], b.T[:3, :3] @ b.model.centre + b.T[:3, 3]
+                if np.linalg.norm(ca - cb) < 0.5 * min(a.model.extent.min(), b.model.extent.min()):
+                    out.append(p if a.quality < b.quality else q)
+        return out
 
     @property
     def carried(self) -> dict[str, np.ndarray]:

@@ -349,3 +349,27 @@ def test_replay_cli_without_detector_weights_is_one_line(tum_folder, tmp_path, m
     assert cli.main(["replay", str(tum_folder[0]), "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip()
     assert "weights" in err and "\n" not in err and not (tmp_path / "r").exists()
+
+
+def test_two_look_alikes_tracked_in_one_place_lose_the_weaker_track():
+    """Two shafts cannot stand in one place, nor two gears lie in one place: where their tracked centres coincide,
+    the lower-quality track has locked onto its look-alike and is dropped (same_place); gears stacked a thickness
+    apart on one shaft, and a gear on its shaft, are kept."""
+    cam = CameraInfo(600.0, 600.0, 319.5, 239.5, 640, 480, 1e-4, look_at(EYE, TARGET))
+    per = Perception(cam, detect=lambda rgb: [], parts=["shaft1", "shaft2", "gear2", "gear3"])
+
+    def put(name, centre_cam, quality):
+        t = per.trackers[name]
+        t.T = G.make_T(np.eye(3), np.asarray(centre_cam) - t.model.centre)
+        t.valid, t.quality = True, quality
+
+    put("shaft1", [0.0, 0.0, 0.9], 0.95)
+    put("shaft2", [0.004, 0.002, 0.902], 0.80)  # 4.9 mm from shaft1's centre: on it
+    put("gear2", [0.0, -0.012, 0.9], 0.9)  # around shaft1, 12 mm up it: a gear on a shaft
+    put("gear3", [0.0, -0.022, 0.9], 0.9)  # 10 mm above gear2: stacked
+    assert per.same_place() == ["shaft2"]
+    put("shaft2", [0.06, 0.0, 0.9], 0.80)  # where it really stands
+    put("gear3", [0.001, -0.014, 0.9], 0.85)  # 2.2 mm from gear2: the same gear twice
+    assert per.same_place() == ["gear3"]
+    per.trackers["gear2"].valid = False  # a track that is not valid claims no place
+    assert per.same_place() == []
