@@ -694,3 +694,26 @@ def test_a_part_put_down_and_grasped_again_is_one_procedure():
     assert [(p.target, p.reference) for p in seg.procedures] == [("shaft1", "baseplate")]
     p = seg.procedures[0]
     assert abs(p.i_start - 30) <= 3 and abs(p.i_end - 138) <= 3, (p.i_start, p.i_end)
+
+
+def test_a_part_let_go_ends_before_the_prediction_leaves_with_the_hand():
+    """gear3 is hidden in the hand (followed with the fingertips: predicted) from mid-transport; it is let go on its
+    seat, the fingers open for 0.2 s, the prediction then leaves with the withdrawing hand, and the part is seen
+    again 1 s after its release (a slow person). The procedure ends about when the prediction left, less the
+    quickest opening of the fingers — not hand_clearance_s before the part was seen again (12 frames too late)."""
+    demo = make_demo(0, disturbances=False, order=[*ORDER[:-1], (*ORDER[-1][:4], 2.5)])
+    g = LABELS.index("gear3")
+    a, e = demo.gt[5][0], demo.gt[5][1]
+    pixels, valid = demo.pixels.copy(), demo.valid.copy()
+    predicted = np.zeros_like(valid)
+    m = (a + e) // 2
+    predicted[m:e + 30, g] = True
+    seat = pixels[e + 35, g].copy()
+    pixels[e:e + 6, g] = seat  # the fingers open on the seated part
+    pixels[e + 6:e + 30, g] = seat + np.linspace(0, 1, 24)[:, None] * np.array([40.0, -70.0])  # the hand leaves
+    seg = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(), predicted=predicted)
+    p = seg.procedures[-1]
+    # (the prediction stays within a re-lock's reach of the seat for ~3 frames of its departure)
+    assert p.target == "gear3" and abs(p.i_end - e) <= 6, (p.i_end, e)
+    late = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(hand_release_s=0.0), predicted=predicted)
+    assert late.procedures[-1].i_end > p.i_end
