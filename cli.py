@@ -177,6 +177,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    # names checked before the simulator is imported (its import prints a banner on stderr)
+    for flag, name, valid in (("person", args.person, (*PERSONS_HELP, "random")), ("camera", args.camera, CAMERAS_HELP)):
+        if name not in valid:
+            raise UserError(f"unknown {flag} {name!r}; valid: {', '.join(valid)}")
     from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
 
     cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout, person=args.person,

@@ -51,8 +51,15 @@ def test_user_errors_of_every_stage_are_one_line_without_traceback(tmp_path):
         ("replay", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")),
         ("learn", str(tmp_path / "nowhere"), "--out", str(tmp_path / "s")),
         ("execute", str(tmp_path), "--out", str(tmp_path / "e")),  # no skill.json there
+        ("record", "--out", str(tmp_path / "d"), "--person", "speedy"),  # the valid names are listed
+        ("record", "--out", str(tmp_path / "d"), "--camera", "webcam"),
     ]
     for args in cases:
         r = run(*args)
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, (args, r.stderr)
+        if "--person" in args:
+            assert "valid: default, brisk, no_pause, hurried, slow, hesitant, random" in r.stderr
+        if "--camera" in args:
+            assert "valid: default, close_steep, far_flat, kinect_720p" in r.stderr
+    assert not (tmp_path / "d").exists()  # nothing written
