@@ -27,10 +27,12 @@ detector does. The fingertip marks stay in view most of the time, so:
   tracker goes on from the pose where the hand let go); the hand is not seen for ``max_unseen_s``; or it
   has lasted ``max_s`` (a bound on a wrong association).
 
-Times are seconds, bounds that cover the population of demonstrators (pipeline/sim/people.py), turned into frames
-with the recording's rate: the slowest person closes the fingers in 0.6 s and lifts a part clear of its place in
-about 1 s (confirm within 2 s), and carries a part from its grasp to its release in up to ~13 s (twice the default
-person's phases, a hesitation and a correction on the way: max 15 s).
+Times are seconds, turned into frames with the recording's rate. The confirmation's second counts from when the
+fingertips leave the place where they took the part (``hand_left_m``): however slowly a person's fingers close
+(up to 0.6 s in pipeline/sim/people.py), the clock starts with the lift; a hand that only hovers over a part
+moves about and uses it up (a 2 s window from the start instead confirmed a seated gear as carried while the hand
+worked beside it). A carry lasts at most 15 s: the slowest person's grasp-to-release (twice the default person's
+phases, a hesitation and a correction on the way) is about 13 s.
 
 The prediction is not a measurement: the representation keeps it apart (``carried_*`` fields), never in
 ``poses``/``valid``. Segmentation reads it as the part's pixel trajectory while it is hidden in the hand.
@@ -57,6 +59,8 @@ class Carry:
     unseen: int = 0  # consecutive frames without a usable fingertip
     opened: int = 0  # consecutive frames with the fingers wider than at the start
     age: int = 0  # frames since the start
+    tips0: dict = field(default_factory=dict)  # the tips touching the part at the start
+    away: int = 0  # frames since the fingertips left where they took the part (the confirmation's clock)
     tips: dict = field(default_factory=dict)  # the tips seen this frame
 
 
@@ -64,14 +68,14 @@ class HandCarry:
     def __init__(self, K: np.ndarray, assoc_margin_m: float = 0.02, recent_frames: int = 3,
                  release_open_m: float = 0.012, max_unseen_s: float = 1.0, search_px: float = 90.0,
                  empty_visible: float = 0.6, empty_depth_fit: float = 0.2, release_frames: int = 3,
-                 confirm_within_s: float = 2.0, max_s: float = 15.0, fps: float = 30.0):
+                 confirm_within_s: float = 1.0, max_s: float = 15.0, fps: float = 30.0, hand_left_m: float = 0.01):
         self.K = np.asarray(K, float)
         max_unseen, confirm_within, max_frames = (int(round(x * fps)) for x in (max_unseen_s, confirm_within_s, max_s))
         self.assoc_margin_m, self.recent_frames = assoc_margin_m, recent_frames
         self.release_open_m, self.max_unseen, self.search_px = release_open_m, max_unseen, search_px
         self.active: dict[str, Carry] = {}
         self.predicted: dict[str, np.ndarray] = {}  # confirmed carries of the last frame: T_cam_part
-        self.release_frames, self.confirm_within = release_frames, confirm_within
+        self.release_frames, self.confirm_within, self.hand_left_m = release_frames, confirm_within, hand_left_m
         self.max_frames = max_frames  # a safety bound on a wrong association
         # the resting place counts as seen empty when this much of the part's surface there is unoccluded and the
         # depth image confirms less than empty_depth_fit of it (geometry only: colour contrast is no evidence)
@@ -128,6 +132,11 @@ class HandCarry:
             if c.age > self.max_frames:
                 del self.active[p]
                 continue
+            # the confirmation's clock runs once the hand has left where it took the part (a tip seen > 1 cm from
+            # its place then, or none seen): fingers closing slowly on a part and a slow lift do not use it up
+            common = [k for k in c.tips if k in c.tips0]
+            if not common or max(np.linalg.norm(c.tips[k] - c.tips0[k]) for k in common) > self.hand_left_m:
+                c.away += 1
             if not c.confirmed:
                 q, vis, _ = t.evaluate(frame, c.T_origin)
                 if vis >= t.cfg.min_visible and q >= t.cfg.valid_quality and not t.valid:
@@ -137,7 +146,7 @@ class HandCarry:
                 q_depth, vis_d = t.depth_fit(frame, c.T_origin)
                 if vis_d >= self.empty_visible and q_depth < self.empty_depth_fit:
                     c.confirmed = True  # its resting place is in clear view and the depth shows no part there
-                elif c.age > self.confirm_within:
+                elif c.away > self.confirm_within:
                     # never seen to leave (covered, e.g. a shaft a gear went onto): back to where it rested
                     t.T, t.T_prev = c.T_origin.copy(), None
                     del self.active[p]
@@ -164,4 +173,5 @@ class HandCarry:
             self.active[p] = Carry(offsets={k: T0[:3, 3] - tip for k, tip in near.items()}, R=T0[:3, :3].copy(),
                                    T_origin=T0.copy(),
                                    aperture=float(np.linalg.norm(near[1] - near[0])) if len(near) == 2 else None,
-                                   uv_hand=G.project(self.K, np.mean(list(near.values()), axis=0)))
+                                   uv_hand=G.project(self.K, np.mean(list(near.values()), axis=0)),
+                                   tips0={k: v.copy() for k, v in near.items()})

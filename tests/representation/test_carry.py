@@ -71,20 +71,21 @@ def test_a_taken_part_follows_the_fingertips_and_is_let_go_where_the_fingers_ope
 
 
 def test_a_part_the_hand_only_covers_is_never_carried():
-    hover = [(tips_at(0.9 - 0.005 * k), False, False) for k in range(70)]  # hand moves away; place never empty
+    hover = [(tips_at(0.9 - 0.01 * k), False, False) for k in range(40)]  # hand moves away; place never empty
     carry, t, out = run(hover)
-    assert all(T is None for T in out) and "gear1" not in carry.active  # dropped after confirm_within_s (2 s)
+    assert all(T is None for T in out) and "gear1" not in carry.active  # dropped after confirm_within_s (1 s)
     assert np.allclose(t.T[:3, 3], [0.0, 0.0, 0.9])  # and the tracker is back where the part rested
 
 
 def test_a_slow_person_s_grasp_is_confirmed_late_and_still_carried():
-    """The slowest fingers close in 0.6 s and a slow lift clears the part's place only after about 1 s: a carry whose
-    resting place is seen empty 1.5 s (45 frames) after it began is a carry (confirm_within_s covers the population)."""
-    close = [(tips_at(0.9), False, False)] * 30
-    lift = [(tips_at(0.9 - 0.001 * k), False, k >= 15) for k in range(1, 31)]
+    """The slowest fingers close in 0.6 s, and a slow lift clears the part's place only 0.8 s after it began: the
+    confirmation's second counts from when the fingertips leave where they took the part, so a resting place seen
+    empty 1.7 s (50 frames) after the carry began is a carry."""
+    close = [(tips_at(0.9), False, False)] * 25
+    lift = [(tips_at(0.9 - 0.002 * k), False, k >= 25) for k in range(1, 31)]
     carry, t, out = run(close + lift)
-    assert all(T is None for T in out[:44]) and out[44] is not None and "gear1" in carry.active
-    assert np.allclose(out[-1][:3, 3], [0.0, 0.0, 0.87], atol=1e-9)
+    assert all(T is None for T in out[:49]) and out[49] is not None and "gear1" in carry.active
+    assert np.allclose(out[-1][:3, 3], [0.0, 0.0, 0.84], atol=1e-9)
 
 
 def test_no_fingertip_near_the_part_starts_nothing():
