@@ -168,17 +168,22 @@ class Perception:
     def same_place(self) -> list[str]:
         """Parts of one kind (two shafts, two gears) tracked in one place: two rigid parts cannot be, so the track
         with the lower quality has locked onto its look-alike (a shaft carried under the hand, its tracker dragged
-        onto the other shaft standing in the plate, 46 mm from where it really went). Centres closer than half the
-        smaller part's smallest extent (7 mm for the shafts, 5 mm for the gears: stacked gears are a thickness
-        apart). tests/representation/test_tracker.py pins it."""
+        onto the other shaft standing in the plate, 46 mm from where it really went). One place: the origins (the
+        parts' bottom-face centres) closer than half the thinner part's diameter across its axis and half the
+        shorter part's height along it (6 mm and 22 mm for the shafts, 22 mm and 5 mm for the gears: gears stacked
+        on one shaft are a thickness apart). tests/representation/test_tracker.py pins it."""
         out = []
         valid = [(p, t) for p, t in self.trackers.items() if t.valid and t.T is not None]
         for k, (p, a) in enumerate(valid):
             for q, b in valid[k + 1:]:
                 if p.rstrip("0123456789") != q.rstrip("0123456789"):
                     continue
-                ca, cb = a.T[:3, :3] @ a.model.centre + a.T[:3, 3], b.T[:3, :3] @ b.model.centre + b.T[:3, 3]
-                if np.linalg.norm(ca - cb) < 0.5 * min(a.model.extent.min(), b.model.extent.min()):
+                d = b.T[:3, 3] - a.T[:3, 3]
+                axis = a.T[:3, 2]
+                along = abs(float(d @ axis))
+                across = float(np.linalg.norm(d - (d @ axis) * axis))
+                ext = np.minimum(a.model.extent, b.model.extent)
+                if across < 0.5 * min(ext[0], ext[1]) and along < 0.5 * ext[2]:
                     out.append(p if a.quality < b.quality else q)
         return out
 

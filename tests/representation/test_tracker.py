@@ -358,13 +358,15 @@ def test_two_look_alikes_tracked_in_one_place_lose_the_weaker_track():
     cam = CameraInfo(600.0, 600.0, 319.5, 239.5, 640, 480, 1e-4, look_at(EYE, TARGET))
     per = Perception(cam, detect=lambda rgb: [], parts=["shaft1", "shaft2", "gear2", "gear3"])
 
-    def put(name, centre_cam, quality):
+    up = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # part +z along the camera's −y (image up)
+
+    def put(name, origin_cam, quality):
         t = per.trackers[name]
-        t.T = G.make_T(np.eye(3), np.asarray(centre_cam) - t.model.centre)
+        t.T = G.make_T(up, origin_cam)
         t.valid, t.quality = True, quality
 
     put("shaft1", [0.0, 0.0, 0.9], 0.95)
-    put("shaft2", [0.004, 0.002, 0.902], 0.80)  # 4.9 mm from shaft1's centre: on it
+    put("shaft2", [0.003, 0.0034, 0.902], 0.80)  # 3.6 mm beside and 3.4 mm below shaft1's foot: on it
     put("gear2", [0.0, -0.012, 0.9], 0.9)  # around shaft1, 12 mm up it: a gear on a shaft
     put("gear3", [0.0, -0.022, 0.9], 0.9)  # 10 mm above gear2: stacked
     assert per.same_place() == ["shaft2"]
