@@ -61,6 +61,8 @@ class Carry:
     age: int = 0  # frames since the start
     tips0: dict = field(default_factory=dict)  # the tips touching the part at the start
     away: int = 0  # frames since the fingertips left where they took the part (the confirmation's clock)
+    still_T: np.ndarray | None = None  # the part measured at rest in the hand's presence: its pose then ...
+    still_tips: dict = field(default_factory=dict)  # ... and the fingertips then
     tips: dict = field(default_factory=dict)  # the tips seen this frame
 
 
@@ -68,7 +70,8 @@ class HandCarry:
     def __init__(self, K: np.ndarray, assoc_margin_m: float = 0.02, recent_frames: int = 3,
                  release_open_m: float = 0.012, max_unseen_s: float = 1.0, search_px: float = 90.0,
                  empty_visible: float = 0.6, empty_depth_fit: float = 0.2, release_frames: int = 3,
-                 confirm_within_s: float = 1.0, max_s: float = 15.0, fps: float = 30.0, hand_left_m: float = 0.01):
+                 confirm_within_s: float = 1.0, max_s: float = 15.0, fps: float = 30.0, hand_left_m: float = 0.01,
+                 still_m: float = 0.003):
         self.K = np.asarray(K, float)
         max_unseen, confirm_within, max_frames = (int(round(x * fps)) for x in (max_unseen_s, confirm_within_s, max_s))
         self.assoc_margin_m, self.recent_frames = assoc_margin_m, recent_frames
@@ -76,6 +79,7 @@ class HandCarry:
         self.active: dict[str, Carry] = {}
         self.predicted: dict[str, np.ndarray] = {}  # confirmed carries of the last frame: T_cam_part
         self.release_frames, self.confirm_within, self.hand_left_m = release_frames, confirm_within, hand_left_m
+        self.still_m = still_m
         self.max_frames = max_frames  # a safety bound on a wrong association
         # the resting place counts as seen empty when this much of the part's surface there is unoccluded and the
         # depth image confirms less than empty_depth_fit of it (geometry only: colour contrast is no evidence)
@@ -119,6 +123,15 @@ class HandCarry:
                 t.T = G.make_T(c.R, np.mean([tip + c.offsets[k] for k, tip in tips.items()], axis=0))
                 t.T_prev = None
 
+    def _let_go(self, c: Carry, t) -> bool:
+        """The part is measured still (within ``still_m`` of where it was first measured at rest) while a fingertip
+        seen then has moved more than ``hand_left_m`` from where it was: not in the hand any more."""
+        if c.still_T is None or np.linalg.norm(t.T[:3, 3] - c.still_T[:3, 3]) > self.still_m:
+            c.still_T, c.still_tips = t.T.copy(), {k: v.copy() for k, v in c.tips.items()}
+            return False
+        common = [k for k in c.tips if k in c.still_tips]
+        return bool(common) and max(np.linalg.norm(c.tips[k] - c.still_tips[k]) for k in common) > self.hand_left_m
+
     def after_track(self, frame, rgb: np.ndarray, depth_m: np.ndarray, trackers: dict) -> None:
         """Confirm, re-anchor or end carries, start new ones; fill :attr:`predicted`."""
         self.predicted = {}
@@ -151,6 +164,12 @@ class HandCarry:
                     t.T, t.T_prev = c.T_origin.copy(), None
                     del self.active[p]
                     continue
+            # measured at rest while the fingertips move off it: the hand has let go (the fingers' opening was not
+            # seen — one tip hidden); else the carry would follow the withdrawing hand with the part left behind
+            # (a seated gear followed into the next procedure for 5 s). A held part moves with the tips.
+            if c.confirmed and t.valid and self._let_go(c, t):
+                del self.active[p]
+                continue
             fits = t.T is not None and (t.valid or t.quality >= t.cfg.valid_quality)  # (partly) seen in the hand
             if fits and c.tips:  # re-anchor the offsets to this frame's fit and tips
                 c.R = t.T[:3, :3].copy()

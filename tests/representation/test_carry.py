@@ -88,6 +88,20 @@ def test_a_slow_person_s_grasp_is_confirmed_late_and_still_carried():
     assert np.allclose(out[-1][:3, 3], [0.0, 0.0, 0.84], atol=1e-9)
 
 
+def test_a_part_measured_still_while_the_fingertips_leave_it_is_let_go():
+    """The fingers' opening is not seen (same gap: one tip hidden behind the part in life), but the part is measured
+    at rest on its seat while the tips move off it: the hand has let go, and the carry does not follow the hand
+    when the part is covered again."""
+    lift = [(tips_at(0.9 - 0.01 * k, x=0.005 * k), False, True) for k in range(1, 11)]
+    seat = [(tips_at(0.8, x=0.05), True, True)] * 3
+    withdraw = [(tips_at(0.8 - 0.006 * k, x=0.05), True, True) for k in range(1, 4)]
+    covered = [(tips_at(0.77 - 0.01 * k, x=0.05), False, True) for k in range(1, 6)]
+    carry, t, out = run([(tips_at(0.9), False, False)] + lift + seat + withdraw + covered)
+    assert all(T is not None for T in out[1:11])
+    assert "gear1" not in carry.active and all(T is None for T in out[-5:])
+    assert np.allclose(t.T[:3, 3], [0.05, 0.0, 0.8], atol=1e-9)  # the tracker keeps the seat
+
+
 def test_no_fingertip_near_the_part_starts_nothing():
     carry, t, out = run([(tips_at(0.9, x=0.2), False, True)] * 5)
     assert all(T is None for T in out) and not carry.active
