@@ -192,9 +192,14 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
     out: list = []
     for proc in procs:
         jt = labels.index(proc.target)
-        # where O+ rests: the median over its first valid second after the end (seed 406: gear1 read 9 mm off its
-        # shaft in the first 0.3 s, the tracker still re-locking as the hand withdrew)
-        later = int(proc.i_end) + np.flatnonzero(valid[int(proc.i_end):, jt])[: int(round(fps))]
+        # where O+ rests: the median over its last valid second within 2 s of the end — once the hand has withdrawn
+        # and the tracker re-locked (gear1 read 9 mm off its shaft in the first 0.3 s as the hand withdrew; a
+        # shaft's tracker dragged onto the other shaft was found again on its own seat 0.8 s after the end:
+        # test_o_perp_is_read_where_o_plus_rests_once_its_track_has_settled); none that soon: its first valid second
+        e = int(proc.i_end)
+        later = e + np.flatnonzero(valid[e : e + int(round(2 * fps)), jt])[-int(round(fps)):]
+        if not len(later):
+            later = e + np.flatnonzero(valid[e:, jt])[: int(round(fps))]
         cands = set()
         if len(later):
             p_t = np.median(poses[later, jt, :3, 3], axis=0)

@@ -282,6 +282,21 @@ def test_o_plus_rest_is_read_over_a_second_not_its_first_re_locking_frames():
     assert out[0].reference == "shaft1"
 
 
+def test_o_perp_is_read_where_o_plus_rests_once_its_track_has_settled():
+    """shaft2's tracker, dragged onto shaft1 under the hand, read shaft2 on shaft1 for 0.5 s after the end; then it
+    was found again in its own hole (two look-alikes in one place). O+'s rest is its last second within 2 s of the
+    end: on the plate, beside shaft1 — not on shaft1 (the median of the first second straddled the two)."""
+    labels = ["baseplate", "shaft1", "shaft2"]
+    n = 120
+    poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(3, axis=1)
+    poses[:, 1, :3, 3] = [-0.005, -0.02, 0.002]  # shaft1 in its hole
+    poses[:, 2, :3, 3] = [0.033, 0.012, 0.002]  # shaft2 in its own …
+    poses[30:47, 2, :3, 3] = [-0.002, -0.018, 0.001]  # … but read on shaft1 for 17 frames after the end
+    valid = np.ones((n, 3), bool)
+    out = refine_references([Placement("shaft2", "shaft1", 10, 30)], poses, valid, labels, FPS)
+    assert out[0].reference == "baseplate"
+
+
 def test_support_placed_earlier_is_read_from_its_consensus_on_the_plate():
     """A shaft placed by an earlier procedure whose track drifts as a gear lands on it (the gear hides it; demo
     seed 0: shaft1 read 12 mm off): its pose on the plate since its placement still makes it the support."""
