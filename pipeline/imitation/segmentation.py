@@ -567,7 +567,11 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     # (after the filters' transient: the median and Savitzky–Golay windows straddle the jump from the in-hand
     # prediction, which followed the withdrawing hand, to the part re-found where it was let go)
     settle = a + (ends[-1][1] if ends else 0) + _filter_half_frames(cfg, fps)
-    if ends and a + ends[-1][1] < b and np.all(off_end[min(settle, b - 1) : b] <= relock):
+    # … and then at rest: a part re-found still being pushed home (seen moving for longer than a re-lock takes to
+    # converge, half of t̂) ends where that seen motion ends (test_a_part_re_found_still_moving_ends_where_seen)
+    seen_moving = int(((e > f.noise_floor[tgt]) & known)[min(settle, b):b].sum())
+    if (ends and a + ends[-1][1] < b and np.all(off_end[min(settle, b - 1) : b] <= relock)
+            and seen_moving < 0.5 * cfg.t_hat_s * fps):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
         # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,

@@ -717,3 +717,25 @@ def test_a_part_let_go_ends_before_the_prediction_leaves_with_the_hand():
     assert p.target == "gear3" and abs(p.i_end - e) <= 6, (p.i_end, e)
     late = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(hand_release_s=0.0), predicted=predicted)
     assert late.procedures[-1].i_end > p.i_end
+
+
+def test_a_part_re_found_still_moving_ends_where_seen():
+    """gear3 is lost mid-transport and re-found above its seat while the hand still pushes it home (12 px in 0.53 s):
+    its motion is seen after the loss, so the procedure ends where that motion ends — not inside the loss, as for
+    a part re-found already at rest."""
+    rng = np.random.default_rng(5)
+    g = LABELS.index("gear3")
+    T = 30 + 40 + 16 + 60
+    pixels = np.tile(np.array([REST_UV[lab] for lab in LABELS], float), (T, 1, 1))
+    start, seat = np.array(REST_UV["gear3"], float), np.array(REST_UV["shaft2"], float) + (0.0, -10.0)
+    above = seat + (0.0, -12.0)
+    pixels[30:70, g] = start + min_jerk(40)[:, None] * (above - start)
+    pixels[70:86, g] = above + np.linspace(0, 1, 16)[:, None] * (seat - above)
+    pixels[86:, g] = seat
+    pixels += rng.normal(scale=0.5, size=pixels.shape)
+    valid = np.ones((T, len(LABELS)), bool)
+    valid[45:70, g] = False
+    pixels[45:70, g] = np.nan
+    seg = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig())
+    (p,) = seg.procedures
+    assert p.target == "gear3" and abs(p.i_end - 86) <= 3, p.i_end
