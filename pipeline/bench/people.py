@@ -170,12 +170,29 @@ def _name(plan: dict) -> str:
     return demo_name(plan)
 
 
-def _execute(seed: int, test: list) -> dict:
-    """Skills of three persons (their first demo on the default camera), each run on EXEC_CASES general layouts."""
-    from pipeline.imitation.learn import learn
+def _exec_case(job: tuple) -> dict:
+    """One general layout with one person's skill, in a worker process (one thread)."""
+    import torch
+
     from pipeline.reproduction.batch import run_execute
 
-    out = {}
+    torch.set_num_threads(1)
+    style, skill, out, case_seed = job
+    rep = run_execute(Path(skill), Path(out), cases=1, seed=case_seed, scenario="general", force=True)
+    (c,) = rep.cases
+    return {"style": style, "seed": c.seed, "success": [p.success for p in c.procedures],
+            "reasons": [f"{c.seed} {p.target}: {p.reason}" for p in c.procedures if not p.success]}
+
+
+def _execute(seed: int, test: list) -> dict:
+    """Skills of three persons (their first demo on the default camera), each run closed loop on EXEC_CASES general
+    layouts (seeds 7600 + 10 seed + k, never used while developing), WORKERS cases side by side."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from pipeline.imitation.learn import learn
+
+    out, jobs = {}, []
     for style in EXEC_STYLES:
         picks = [d for d in test if d[0]["person"] == style and d[0]["camera"] == "default"]
         if not picks:
@@ -186,18 +203,23 @@ def _execute(seed: int, test: list) -> dict:
             if not (skill / "skill.json").is_file():
                 learn(demo, skill, force=True, repr_path=_rep_path(plan), progress=False)
         except UserError as e:
-            out[style] = {"seed": plan["seed"], "learn_error": str(e), "procedures": 0, "successes": 0}
+            out[style] = {"demo_seed": plan["seed"], "learn_error": str(e), "cases": 0, "procedures": 0, "successes": 0}
             continue
-        rep = run_execute(skill, CACHE / _name(plan) / "exec", cases=EXEC_CASES, seed=7600 + 10 * seed,
-                          scenario="general", force=True)
-        succ = [p.success for c in rep.cases for p in c.procedures]
-        out[style] = {"seed": plan["seed"], "cases": len(rep.cases), "procedures": len(succ),
-                      "successes": int(sum(succ)), "success_rate": float(np.mean(succ)) if succ else 0.0,
-                      "reasons": [f"{c.seed} {p.target}: {p.reason}" for c in rep.cases for p in c.procedures
-                                  if not p.success]}
-    tot = [v for v in out.values() if "cases" in v]
+        out[style] = {"demo_seed": plan["seed"]}
+        jobs += [(style, str(skill), str(CACHE / _name(plan) / f"exec_{7600 + 10 * seed + k}"), 7600 + 10 * seed + k)
+                 for k in range(EXEC_CASES)]
+    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+        cases = list(pool.map(_exec_case, jobs))
+    for style, v in out.items():
+        if "learn_error" in v:
+            continue
+        cs = [c for c in cases if c["style"] == style]
+        succ = [ok for c in cs for ok in c["success"]]
+        v.update(cases=len(cs), procedures=len(succ), successes=int(sum(succ)),
+                 success_rate=float(np.mean(succ)) if succ else 0.0, reasons=[r for c in cs for r in c["reasons"]])
+    tot = list(out.values())
     n = sum(v["procedures"] for v in tot)
-    out["all"] = {"procedures": n, "successes": sum(v["successes"] for v in tot),
+    out["all"] = {"cases": sum(v["cases"] for v in tot), "procedures": n, "successes": sum(v["successes"] for v in tot),
                   "success_rate": sum(v["successes"] for v in tot) / n if n else 0.0}
     return out
 
