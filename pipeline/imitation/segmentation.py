@@ -533,7 +533,8 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
 
 
 def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: KineticEnergyConfig,
-          fps: float, predicted: np.ndarray | None = None) -> tuple[int, int, int]:
+          fps: float, predicted: np.ndarray | None = None,
+          measured: np.ndarray | None = None) -> tuple[int, int, int]:
     """[a, b) cut to O+'s own motion (``trim_to_target``). A procedure is O+'s motion (the ground truth's lift to
     release); what other parts show at its edges is the tracker, not the assembly. Seed 501: shaft2, hidden
     under gear2 as it came down, was re-found 6 px off and slid back for 0.7 s after gear2 had stopped; Algorithm
@@ -559,6 +560,8 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     off_end, off_start = np.linalg.norm(pos - end, axis=1), np.linalg.norm(pos - start, axis=1)  # NaN: unknown
     losses = _runs(~known[a:b])
     hidden = ~known if predicted is None else ~known | predicted[:, tgt]
+    if measured is not None:  # a short gap bridged by interpolation is no measurement either: between the prediction
+        hidden |= ~measured[:, tgt]  # leaving with the hand and the part re-found it is a fake motion
     ends = _runs(hidden[a:b])  # at the end, a predicted stretch is a loss too
     # re-found "where it then rests": within a tracker re-lock's reach of that rest (seed 303: shaft1 re-found
     # 4.6 px above its seat, the tracker converging onto it over 6 frames; with the settle radius the procedure
@@ -784,7 +787,8 @@ def detect_procedures(
         log.warning("no energy threshold gives only intervals >= t̂ = %.2f s; kept the %d longer ones at Ŵ = %.3g "
                     "and dropped shorter bursts (tracking artefacts)", cfg.t_hat_s, len(accepted), threshold)
     if cfg.trim_to_target:
-        accepted = [_trim(a, b, tgt, moving, f, cfg, fps, predicted) for a, b, tgt in accepted]
+        measured = np.asarray(valid, bool) & np.isfinite(np.asarray(pixels, float)).all(axis=2)
+        accepted = [_trim(a, b, tgt, moving, f, cfg, fps, predicted, measured) for a, b, tgt in accepted]
     s = int(round(cfg.settle_s * fps))
     procedures: list[Procedure] = []
     for a, b, tgt in accepted:

@@ -717,6 +717,12 @@ def test_a_part_let_go_ends_before_the_prediction_leaves_with_the_hand():
     assert p.target == "gear3" and abs(p.i_end - e) <= 6, (p.i_end, e)
     late = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(hand_release_s=0.0), predicted=predicted)
     assert late.procedures[-1].i_end > p.i_end
+    # the prediction gives up 5 frames before the part is seen again: that short gap is bridged by interpolation
+    # between the hand far away and the part on its seat — no motion of the part, and no measurement either
+    predicted[e + 25:e + 30, g], valid[e + 25:e + 30, g] = False, False
+    pixels[e + 25:e + 30, g] = np.nan
+    seg = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig(), predicted=predicted)
+    assert abs(seg.procedures[-1].i_end - e) <= 6, (seg.procedures[-1].i_end, e)
 
 
 def test_a_part_re_found_still_moving_ends_where_seen():
