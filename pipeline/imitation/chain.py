@@ -56,6 +56,11 @@ class ChainEntry:
     goal_tilt_deg: float  # axis tilt of the observed goal before snapping
     filled_frames: int  # frames of O+ interpolated inside the interval
     orientation_steadied: bool = False  # the demo's orientations were replaced by a slerp (steady_orientation)
+    shape_from: str | None = None  # O+ unseen in its own motion: the path's shape is that procedure's (borrow_shape)
+
+
+class UnseenMotion(ChainError):
+    """O+ was not seen moving in its procedure, but at rest before and after it: a path can be borrowed."""
 
 
 def mean_pose(Ts: np.ndarray) -> np.ndarray:
@@ -314,6 +319,27 @@ def steady_orientation(Y: np.ndarray, max_dev_deg: float = MAX_CARRY_TURN_DEG,
     return out, True
 
 
+def borrow_shape(Y_shape: np.ndarray, y0: np.ndarray, y1: np.ndarray, n: int) -> np.ndarray:
+    """A path (n, 7) pq from ``y0`` to ``y1`` with the shape of another procedure's path ``Y_shape`` (its own
+    reference frame, whose +z is up like ours: every O⊥ stands on the table). The shape is how that path left the
+    straight line between its ends (the lift over the other parts, the descent onto the seat), resampled to n
+    frames at the same phase; the orientation turns from y0's to y1's along that path's progress (its distance
+    covered). Used where a person carried a part with every fingertip hidden (learn: the skill says so)."""
+    Y_shape = np.asarray(Y_shape, float)
+    m = len(Y_shape)
+    p = Y_shape[:, :3]
+    u = np.linspace(0.0, 1.0, m)
+    seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+    prog = seg / seg[-1] if seg[-1] > 0 else u  # starts and ends at rest, as the path does
+    dev = p - (p[0] + prog[:, None] * (p[-1] - p[0]))
+    t = np.linspace(0.0, 1.0, n)
+    dev_n = np.stack([np.interp(t, u, dev[:, k]) for k in range(3)], axis=1)
+    s = np.interp(t, u, prog)
+    pos = np.asarray(y0[:3], float) + s[:, None] * (np.asarray(y1[:3], float) - y0[:3]) + dev_n
+    quat = G.slerp(np.asarray(y0[3:], float), np.asarray(y1[3:], float), s)
+    return np.concatenate([pos, quat], axis=1)
+
+
 def unwrap_symmetry(Ts: np.ndarray, period: float) -> np.ndarray:
     """A pose track (T, 4, 4) of a symmetric part made continuous about its own axis: the tracker may report
     any of the equivalent poses (a gear's turn by whole tooth pitches, a shaft's any turn), and switches
@@ -327,11 +353,14 @@ def unwrap_symmetry(Ts: np.ndarray, period: float) -> np.ndarray:
 
 
 def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, fps: float,
-                motion: tuple[np.ndarray, np.ndarray] | None = None, ref_placed_at: int | None = None) -> ChainEntry:
+                motion: tuple[np.ndarray, np.ndarray] | None = None, ref_placed_at: int | None = None,
+                shape: ChainEntry | None = None) -> ChainEntry:
     """Goal and object-centric trajectory for one segmented procedure (``proc``: target, reference, i_start,
     i_end); poses (T, n, 4, 4) camera-from-part, valid (T, n). ``motion`` (poses, known): the same with the
     predictions of a part hidden in the hand filled in (Representation.motion); used for O+'s trajectory
-    during the procedure only — the goal and O⊥ come from measurements."""
+    during the procedure only — the goal and O⊥ come from measurements. O+ seen in less than 30 % of its
+    procedure: UnseenMotion if it was seen at rest before and after (then ``shape``, a seen procedure's entry of
+    the same demo, gives the path its shape: borrow_shape), else ChainError."""
     labels = list(labels)
     jt, jr = labels.index(proc.target), labels.index(proc.reference)
     n_frames = len(valid)
@@ -364,7 +393,22 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     traj_poses, traj_known = motion if motion is not None else (poses, valid)
     seg_ok = traj_known[a0 : b + 1, jt]
     if seg_ok.sum() < 0.3 * (b + 1 - a0):
-        raise ChainError(f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure")
+        msg = f"{proc.target} tracked in only {int(seg_ok.sum())} of {b + 1 - a0} frames of its procedure"
+        ok_before, later = valid[: a + 1, jt], b + np.flatnonzero(valid[b:, jt])[:s]
+        if shape is None or not ok_before.any() or len(later) < 2:
+            raise (UnseenMotion if ok_before.any() and len(later) >= 2 else ChainError)(msg)
+        # seen at rest before and after, hidden in between (in the hand, with no fingertip seen): the path's shape
+        # is borrowed from a procedure of the same demo that was seen (borrow_shape)
+        last = np.flatnonzero(ok_before)[-min(s, int(ok_before.sum())):]
+        T_rest = mean_pose(poses[last, jt])
+        T_goal_obs = T_ref_cam @ mean_pose(poses[later, jt])
+        T_goal_obs = _nearest_equivalent(T_goal_obs, (T_ref_cam @ T_rest)[:3, :3], yaw_period(proc.target))
+        T_goal, tilt = snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
+        Y = borrow_shape(shape.demo_Y, G.T_to_pq(T_ref_cam @ T_rest), G.T_to_pq(T_goal), b + 1 - a0)
+        return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
+                          demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal, T_cam_target_rest=T_rest,
+                          T_cam_ref=T_cam_ref, goal_tilt_deg=tilt, filled_frames=int((~seg_ok).sum()),
+                          orientation_steadied=True, shape_from=f"{shape.target}→{shape.reference}")
     Ts = fill_track(traj_poses[a0 : b + 1, jt], seg_ok)
     before = slice(a0, a + 1)
     ok_before = valid[before, jt]

@@ -28,7 +28,7 @@ import numpy as np
 
 from pipeline import geometry as G
 from pipeline.errors import UserError
-from pipeline.imitation.chain import ChainError, chain_entry, procedure_chain
+from pipeline.imitation.chain import ChainError, UnseenMotion, chain_entry, procedure_chain
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, plot_energy
@@ -105,6 +105,19 @@ def check_chain(procs) -> None:
                             f"{found}")
 
 
+def shape_donor(proc, seen: list):
+    """The seen procedure whose path lends its shape to ``proc`` (unseen in its own motion): one of the same kind of
+    part onto the same kind of support (a gear onto a shaft), else the same kind of part, else any; the longest of
+    those, the one seen best. None when nothing was seen."""
+    kind = lambda name: name.rstrip("0123456789")  # noqa: E731
+    for same in (lambda e: kind(e.target) == kind(proc.target) and kind(e.reference) == kind(proc.reference),
+                 lambda e: kind(e.target) == kind(proc.target), lambda e: True):
+        pool = [e for e in seen if same(e)]
+        if pool:
+            return max(pool, key=lambda e: len(e.demo_Y) - e.filled_frames)
+    return None
+
+
 def representation_path(demo_dir: Path) -> Path:
     return Path(demo_dir).parent / "repr" / "representation.npz"
 
@@ -150,13 +163,27 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     procedures: list[SkillProcedure] = []
     rows = []
     placed: dict[str, int] = {}  # part → frame its procedure ended
+    entries: list = []
     for k, proc in enumerate(procs):
+        kw = dict(motion=(motion_poses, known), ref_placed_at=placed.get(proc.reference))
         try:
-            e = chain_entry(rep.poses, rep.valid, labels, proc, fps, motion=(motion_poses, known),
-                            ref_placed_at=placed.get(proc.reference))
-            placed[proc.target] = int(proc.i_end)
+            entries.append(chain_entry(rep.poses, rep.valid, labels, proc, fps, **kw))
+        except UnseenMotion:
+            entries.append(kw)  # seen at rest before and after only: its path's shape is borrowed below
         except ChainError as err:
             raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
+        placed[proc.target] = int(proc.i_end)
+    seen = [e for e in entries if not isinstance(e, dict)]
+    for k, proc in enumerate(procs):
+        if isinstance(entries[k], dict):
+            shape = shape_donor(proc, seen)
+            try:
+                entries[k] = chain_entry(rep.poses, rep.valid, labels, proc, fps, shape=shape, **entries[k])
+            except ChainError as err:
+                raise UserError(f"procedure {k + 1} ({proc.target}→{proc.reference}): {err}") from None
+            log.warning("procedure %d (%s→%s): %s never seen moving; its path has the shape of %s's", k + 1,
+                        proc.target, proc.reference, proc.target, entries[k].shape_from)
+    for k, (proc, e) in enumerate(zip(procs, entries)):
         jt = labels.index(proc.target)
         w = int(round(cfg.grasp_window_s * fps))
         idx = [i for i in range(max(0, e.i_start - w), min(len(rec), e.i_start + w + 1), cfg.grasp_stride)
@@ -176,6 +203,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
             demo_T=e.demo_T, demo_Y=e.demo_Y, dmp_params=dmp.to_params(),
             grasp_detail={**grasp.detail, "goal_tilt_deg_observed": e.goal_tilt_deg,
                           "filled_frames": e.filled_frames, "orientation_steadied": e.orientation_steadied,
+                          "path_shape_from": e.shape_from,
                           "dmp_reproduction_mm": err_mm, "dmp_reproduction_deg": err_deg}))
         g = e.T_ref_target_goal[:3, 3] * 1000
         rows.append([k + 1, proc.target, proc.reference, f"{proc.t_start:.2f}", f"{proc.t_end:.2f}",

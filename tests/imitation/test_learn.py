@@ -76,6 +76,29 @@ def test_chain_fills_a_loss_and_refuses_an_unseen_part():
         chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS)
 
 
+def test_a_part_never_seen_moving_borrows_the_shape_of_a_seen_procedure():
+    """The part is seen resting before its lift and seated after its release, with every frame of its motion hidden
+    (in the hand, no fingertip in view): no trajectory of its own. Given a seen procedure of the same demo, its path
+    runs from the part's rest to its seat with the seen one's lift (8 cm arc here); without one, a clear error."""
+    from pipeline.imitation.chain import UnseenMotion
+
+    poses, valid, proc, T_ref_goal = _scene(np.random.default_rng(2))
+    seen = chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS)
+    valid[proc.i_start - 5:proc.i_end, 1] = False
+    poses[proc.i_start - 5:proc.i_end, 1] = np.nan
+    with pytest.raises(UnseenMotion, match="tracked in only 5 of"):  # the settle window before the rising edge
+        chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS)
+    e = chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS, shape=seen)
+    assert e.shape_from == "gear0→baseplate" and np.all(np.isfinite(e.demo_Y))
+    assert np.linalg.norm(e.demo_Y[0, :3] - [0.15, 0.08, 0.0]) < 2e-3
+    assert np.linalg.norm(e.demo_Y[-1, :3] - T_ref_goal[:3, 3]) < 2e-3
+    assert np.abs(e.demo_Y[:, 2].max() - seen.demo_Y[:, 2].max()) < 5e-3  # the seen lift
+    assert len(e.demo_Y) == len(seen.demo_Y)
+    valid[:, 1] = False  # never seen at all: nothing to place it from
+    with pytest.raises(ValueError, match="tracked in only"):
+        chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS, shape=seen)
+
+
 def test_fill_track_interpolates_rotation_and_position():
     T0, T1 = G.make_T(G.rot_z(0.0), [0, 0, 0]), G.make_T(G.rot_z(1.0), [1, 0, 0])
     Ts = np.stack([T0, T0, T1])
