@@ -90,6 +90,7 @@ class KineticEnergyConfig:
     merge_same_target: bool = True  # consecutive intervals moving the same O+ are one procedure
     trim_to_target: bool = True  # an interval's edges are where O+ starts / stops moving (_trim)
     settle_radius_m: float = 0.0063  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
+    lift_away_m: float = 0.05  # a run that carried its part this far and back is a motion (a lift and a put-down)
     # longest loss still counted as motion, inside a motion run or as a whole hidden move (_motion_mask): longer
     # than a transport with the hand covering the part before the lift and after the release (seed 711: gear1 lost
     # for 5.2 s from the grasp to its seat; 4 s missed its procedure), shorter than a part sitting hidden (seed
@@ -453,12 +454,13 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         disp = np.linalg.norm(p_end - p_start)
         moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
         # … or carried far and back: a person who lifts a part and puts it down again where it stood before grasping
-        # it anew moves it centimetres (the lift) for a net few millimetres; a bump or the jitter of a covered part
-        # strays a few millimetres (test_a_part_put_down_and_grasped_again_is_one_procedure)
+        # it anew carries it lift_away_m or more (seen in the image) for a net few millimetres; a bump strays a few
+        # millimetres, the track of a part covered by the hand up to ~3 cm (a shaft while a gear is put onto it)
+        # (test_a_part_put_down_and_grasped_again_is_one_procedure)
         seen = known[a:b]
         if not moved and seen.any() and np.isfinite(p_start).all():
             away = np.linalg.norm(pos[a:b][seen] - p_start, axis=1).max()
-            moved = bool(away >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px)
+            moved = bool(away >= cfg.lift_away_m * cfg.px_per_m)
         # a loss inside the run is no evidence of motion; one the part left displaced is (seed 311: gear2 hidden
         # by the hand from its lift to above shaft2, seen for 0.2 s before the pause there: a 0.2 s run, kept)
         seen_s = f.known[a:b, j].sum() / fps + hidden_s
