@@ -17,8 +17,8 @@ Protocol:
 * Ours is the whole ``learn`` (segmentation, chain and goals, grasps, DMPs): a learn that fails counts as mIoU 0 and
   a wrong chain. Peers read the same representation pixel tracks as ours.
 * Rows: all demos, each style, each camera. Optionally (``EXEC_CASES`` > 0) the skills of the first demo of three
-  styles (brisk, no_pause, hesitant; default camera) are executed closed loop on ``EXEC_CASES`` general layouts
-  each (seeds 7600+).
+  styles (brisk, no_pause, hesitant; on the default camera where there is one) are executed closed loop on
+  ``EXEC_CASES`` general layouts each (seeds 7600 + 10 seed + k).
 Recordings and representations are cached under runs/bench_cache/people/ (a rerun costs only the scoring).
 """
 
@@ -185,7 +185,8 @@ def _exec_case(job: tuple) -> dict:
 
 
 def _execute(seed: int, test: list) -> dict:
-    """Skills of three persons (their first demo on the default camera), each run closed loop on EXEC_CASES general
+    """Skills of three persons (their first demo on the default camera, else their first), each run closed loop on
+    EXEC_CASES general
     layouts (seeds 7600 + 10 seed + k, never used while developing), WORKERS cases side by side."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
@@ -193,8 +194,8 @@ def _execute(seed: int, test: list) -> dict:
     from pipeline.imitation.learn import learn
 
     out, jobs = {}, []
-    for style in EXEC_STYLES:
-        picks = [d for d in test if d[0]["person"] == style and d[0]["camera"] == "default"]
+    for style in EXEC_STYLES:  # the style's first demo on the default camera, else its first demo
+        picks = sorted((d for d in test if d[0]["person"] == style), key=lambda d: d[0]["camera"] != "default")
         if not picks:
             continue
         plan, demo = picks[0][0], picks[0][1]
