@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench.segmentation import OURS, _gt, prepared_demo, random_order
+from pipeline.bench.segmentation import OURS, _gt, demo_name, prepared_demo, random_order
 from pipeline.bench.versions import perception_version
 from pipeline.errors import UserError
 from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
@@ -71,7 +71,7 @@ def _prepare(plan: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    demo, _ = prepared_demo(plan, CACHE)
+    prepared_demo(plan, CACHE)
     return plan
 
 
@@ -84,14 +84,8 @@ def _learned(demo: Path, rep_path: Path) -> tuple[list[LabelledInterval], str | 
             skill = learn(demo, Path(tmp) / "skill", repr_path=rep_path, progress=False)
         except UserError as e:
             return [], str(e)
-    return [LabelledInterval(p.i_start, p.i_end, p.target, p.reference) for p in _procs(skill)], None
-
-
-def _procs(skill):
-    from types import SimpleNamespace
-
-    return [SimpleNamespace(**{k: p[k] for k in ("i_start", "i_end", "target", "reference")})
-            for p in skill.segmentation["procedures"]]
+    return [LabelledInterval(p["i_start"], p["i_end"], p["target"], p["reference"])
+            for p in skill.segmentation["procedures"]], None
 
 
 def _group_rows(per_demo: list[dict], key: str) -> list[dict]:
@@ -161,13 +155,7 @@ def run(seed: int = 0) -> dict:
 
 
 def _rep_path(plan: dict) -> Path:
-    return CACHE / _name(plan) / f"repr_{perception_version()}" / "representation.npz"
-
-
-def _name(plan: dict) -> str:
-    from pipeline.bench.segmentation import demo_name
-
-    return demo_name(plan)
+    return CACHE / demo_name(plan) / f"repr_{perception_version()}" / "representation.npz"
 
 
 def _exec_case(job: tuple) -> dict:
@@ -199,7 +187,7 @@ def _execute(seed: int, test: list) -> dict:
         if not picks:
             continue
         plan, demo = picks[0][0], picks[0][1]
-        skill = CACHE / _name(plan) / "skill"
+        skill = CACHE / demo_name(plan) / "skill"
         try:
             if not (skill / "skill.json").is_file():
                 learn(demo, skill, force=True, repr_path=_rep_path(plan), progress=False)
@@ -207,8 +195,8 @@ def _execute(seed: int, test: list) -> dict:
             out[style] = {"demo_seed": plan["seed"], "learn_error": str(e), "cases": 0, "procedures": 0, "successes": 0}
             continue
         out[style] = {"demo_seed": plan["seed"]}
-        jobs += [(style, str(skill), str(CACHE / _name(plan) / f"exec_{7600 + 10 * seed + k}"), 7600 + 10 * seed + k)
-                 for k in range(EXEC_CASES)]
+        case_seeds = [7600 + 10 * seed + k for k in range(EXEC_CASES)]
+        jobs += [(style, str(skill), str(CACHE / demo_name(plan) / f"exec_{s}"), s) for s in case_seeds]
     with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
         cases = list(pool.map(_exec_case, jobs))
     for style, v in out.items():
@@ -228,8 +216,8 @@ def _execute(seed: int, test: list) -> dict:
 def rows(result: dict) -> tuple[list[str], list[list]]:
     if "prepared" in result:
         return ["prepared demos"], [[result["prepared"]]]
-    peers = [m for m in METHODS]
-    headers = ["rows", "demos", "ours mIoU", "min", "recall", "chain", "learn fail", *[f"{m}" for m in peers]]
+    peers = list(METHODS)
+    headers = ["rows", "demos", "ours mIoU", "min", "recall", "chain", "learn fail", *peers]
     out = []
     for r in result["rows"]:
         o = r["methods"][OURS]

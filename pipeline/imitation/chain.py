@@ -319,6 +319,13 @@ def steady_orientation(Y: np.ndarray, max_dev_deg: float = MAX_CARRY_TURN_DEG,
     return out, True
 
 
+def _snapped_goal(T_goal_obs: np.ndarray, R_near: np.ndarray, proc) -> tuple[np.ndarray, float]:
+    """The observed goal turned about the part's axis to the symmetric equivalent nearest ``R_near`` (where the path
+    arrives), then snapped coaxial (snap_coaxial); (T_goal, observed tilt in degrees)."""
+    T_goal_obs = _nearest_equivalent(T_goal_obs, R_near, yaw_period(proc.target))
+    return snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
+
+
 def borrow_shape(Y_shape: np.ndarray, y0: np.ndarray, y1: np.ndarray, n: int) -> np.ndarray:
     """A path (n, 7) pq from ``y0`` to ``y1`` with the shape of another procedure's path ``Y_shape`` (its own
     reference frame, whose +z is up like ours: every O⊥ stands on the table). The shape is how that path left the
@@ -401,9 +408,7 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
         # is borrowed from a procedure of the same demo that was seen (borrow_shape)
         last = np.flatnonzero(ok_before)[-min(s, int(ok_before.sum())):]
         T_rest = mean_pose(poses[last, jt])
-        T_goal_obs = T_ref_cam @ mean_pose(poses[later, jt])
-        T_goal_obs = _nearest_equivalent(T_goal_obs, (T_ref_cam @ T_rest)[:3, :3], yaw_period(proc.target))
-        T_goal, tilt = snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
+        T_goal, tilt = _snapped_goal(T_ref_cam @ mean_pose(poses[later, jt]), (T_ref_cam @ T_rest)[:3, :3], proc)
         Y = borrow_shape(shape.demo_Y, G.T_to_pq(T_ref_cam @ T_rest), G.T_to_pq(T_goal), b + 1 - a0)
         return ChainEntry(target=proc.target, reference=proc.reference, i_start=a, i_end=b,
                           demo_T=np.arange(len(Y)) / fps, demo_Y=Y, T_ref_target_goal=T_goal, T_cam_target_rest=T_rest,
@@ -424,9 +429,7 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     # where it is seen again, resting where it was put (the first frames it is tracked after the release).
     later = b + np.flatnonzero(valid[b:, jt])[:s]
     T_goal_obs = (T_ref_cam @ mean_pose(poses[later, jt])) if len(later) >= 2 else G.pq_to_T(Y[-1])
-    # the goal's turn about the part's axis: the symmetric equivalent nearest the trajectory's end
-    T_goal_obs = _nearest_equivalent(T_goal_obs, G.pq_to_T(Y[-1])[:3, :3], yaw_period(proc.target))
-    T_goal, tilt = snap_coaxial(T_goal_obs, on_axle=proc.reference in load_assembly().axles)
+    T_goal, tilt = _snapped_goal(T_goal_obs, G.pq_to_T(Y[-1])[:3, :3], proc)
     # orientations between the measured rest (start) and the measured goal (end); the hidden part's in between
     Y, turned = steady_orientation(Y, q_end=G.R_to_quat(T_goal[:3, :3]))
 

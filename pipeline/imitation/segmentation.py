@@ -109,21 +109,10 @@ class KineticEnergyConfig:
     px_per_m: float = 600.0 / 0.95  # image scale at the parts' depth (detect_procedures sets the demo's own)
 
     # the metric distances in pixels of this demo's camera
-    @property
-    def min_displacement_px(self) -> float:
-        return self.min_displacement_m * self.px_per_m
-
-    @property
-    def proximity_tie_px(self) -> float:
-        return self.proximity_tie_m * self.px_per_m
-
-    @property
-    def coaxial_px(self) -> float:
-        return self.coaxial_m * self.px_per_m
-
-    @property
-    def settle_radius_px(self) -> float:
-        return self.settle_radius_m * self.px_per_m
+    min_displacement_px = property(lambda self: self.min_displacement_m * self.px_per_m)
+    proximity_tie_px = property(lambda self: self.proximity_tie_m * self.px_per_m)
+    coaxial_px = property(lambda self: self.coaxial_m * self.px_per_m)
+    settle_radius_px = property(lambda self: self.settle_radius_m * self.px_per_m)
 
     def __post_init__(self) -> None:
         positive = ("t_hat_s", "median_window_s", "sg_window_s", "max_gap_s", "noise_factor", "settle_s")
