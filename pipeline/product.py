@@ -76,9 +76,26 @@ class AssemblySpec:
         return frozenset(p.reference for p in self.parts.values()
                          if p.teeth and p.reference and p.reference != "baseplate")
 
+    def rests_on(self, name: str) -> str | None:
+        """The part that ``name`` sits on when mounted on its reference's axis above another part of the same
+        reference (gear3 on shaft2 rests on gear2: mounted one gear thickness higher on the same axis), else
+        None. Two parts share an axis when their mounted origins are within 1 mm across it; pinned by
+        tests/assets/test_cad.py::test_a_gear_resting_on_another_comes_after_it."""
+        part = self.parts[name]
+        if part.reference is None:
+            return None
+        below = []
+        for other in self.parts.values():
+            if other.name == name or other.reference != part.reference:
+                continue
+            d = other.T_ref_part[:3, 3] - part.T_ref_part[:3, 3]
+            if np.hypot(d[0], d[1]) < 1e-3 and d[2] < 0:
+                below.append((d[2], other.name))
+        return max(below)[1] if below else None
+
     def check_order(self, order: list[str] | tuple[str, ...]) -> None:
         """Raise ``ValueError`` unless ``order`` mounts every non-base part once, each after its
-        reference (e.g. a gear before its shaft is refused)."""
+        reference (e.g. a gear before its shaft is refused) and after the part it rests on (gear3 on gear2)."""
         for name in order:
             check_part(name)
         movable = [p for p in PART_NAMES if p != "baseplate"]
@@ -93,6 +110,9 @@ class AssemblySpec:
             ref = self.parts[name].reference
             if ref not in placed:
                 raise ValueError(f"order mounts {name} before its reference {ref}")
+            under = self.rests_on(name)
+            if under is not None and under not in placed:
+                raise ValueError(f"order mounts {name} before {under}, which it rests on")
             if self.parts[name].meshes_with and self.parts[name].meshes_with not in placed:
                 raise ValueError(f"order mounts {name} before {self.parts[name].meshes_with}, "
                                  f"which it must mesh with")

@@ -131,3 +131,14 @@ def test_gear_turned_half_a_tooth_pitch_does_not_seat(gear):
     errors = _drop_sequence(half_pitch_part=gear)
     lateral, height, tilt = errors[gear]
     assert height > 3.0, (gear, errors[gear])  # rests tooth-on-tooth on its mating gear
+
+
+def test_a_gear_resting_on_another_comes_after_it():
+    """gear3 is mounted one gear thickness above gear2 on shaft2: put on first it would slide down to the plate
+    and gear2 could no longer go under it, so the product refuses that order (and the random orders of the
+    benches never draw it)."""
+    assert SPEC.rests_on("gear3") == "gear2"
+    assert SPEC.rests_on("gear2") is None and SPEC.rests_on("gear1") is None and SPEC.rests_on("baseplate") is None
+    with pytest.raises(ValueError, match="gear3 before gear2, which it rests on"):
+        SPEC.check_order(["gear0", "shaft1", "gear1", "shaft2", "gear3", "gear2"])
+    SPEC.check_order(["shaft2", "gear0", "shaft1", "gear1", "gear2", "gear3"])
