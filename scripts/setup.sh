@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# Idempotent set-up: system library for Open3D, .venv with the pinned requirements.
-# Fast when nothing changed (a stamp holds the hash of requirements.txt).
+# Idempotent set-up: system library for Open3D, .venv with the pinned requirements, and this project installed
+# editable without dependencies (the `oneshot` command in .venv/bin). Fast when nothing changed (a stamp holds
+# the hash of requirements.txt, pyproject.toml and this script).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 VENV=.venv
 STAMP=$VENV/.setup-stamp
-want=$(sha256sum requirements.txt scripts/setup.sh | sha256sum | cut -c1-16)
+want=$(sha256sum requirements.txt pyproject.toml scripts/setup.sh | sha256sum | cut -c1-16)
 
 if ! ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0"; then
   if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
@@ -18,13 +19,15 @@ if ! ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0"; then
   fi
 fi
 
-if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$VENV/bin/python" ]; then
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$VENV/bin/python" ] && [ -x "$VENV/bin/oneshot" ]; then
   exit 0
 fi
 echo "setup: creating $VENV and installing pinned requirements (a few minutes the first time)"
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/pip" install -q --disable-pip-version-check --progress-bar off -r requirements.txt
 "$VENV/bin/pip" install -q --disable-pip-version-check --progress-bar off --no-deps fastsst==0.0.4
+# the package itself, editable; --no-deps keeps the CPU torch of requirements.txt (pyproject's pins are the same)
+"$VENV/bin/pip" install -q --disable-pip-version-check --progress-bar off --no-deps -e .
 "$VENV/bin/python" -c "import open3d, pybullet, torch, cv2, trimesh" >/dev/null
 echo "$want" > "$STAMP"
 echo "setup: done"

@@ -1,0 +1,297 @@
+"""One-shot assembly from a single RGB-D demonstration — command line.
+
+    python cli.py demo                       # record → learn → execute on built-in defaults
+    python cli.py record --out runs/d0/demo --seed 0
+    python cli.py bench dmp --json runs/bench_dmp.json
+    oneshot record --out runs/d0/demo        # the same, once installed (`pip install -e .`)
+
+Thin by design: parse arguments, call one stage, turn user errors into one line + exit 2.
+
+    demonstration ──► representation ──► imitation ──► reproduction
+    (record)          (replay)            (learn)        (execute)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+# Before torch is imported: OpenMP threads that spin while waiting make a 2-thread detector 6x slower on a
+# loaded 2-core machine (2.9 vs 16.7 frames/s measured); passive waiting costs nothing when idle.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from pipeline.errors import NotImplementedYet, UserError
+
+PARTS_HELP = "baseplate, shaft1, shaft2, gear0, gear1, gear2, gear3"
+# the names pipeline/sim/people.py and pipeline/sim/camera.py define (tests/sim/test_people.py keeps them equal)
+PERSONS_HELP = ("default", "brisk", "no_pause", "hurried", "slow", "hesitant")
+CAMERAS_HELP = ("default", "close_steep", "far_flat", "kinect_720p")
+BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline", "safety", "people")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line on stderr and exit 2 (no usage dump)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
+        sys.exit(2)
+
+
+def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
+    p.add_argument("--seed", type=int, default=default,
+                   help=f"random seed; the same seed gives the same result (default: {default})")
+
+
+def _force(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true", help="replace the output folder if it exists and is not empty")
+
+
+def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
+    run_as = "python cli.py" if prog == "cli.py" else prog
+    ap = _Parser(prog=prog, description=__doc__.split("\n\n")[0].strip(),
+                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                 epilog=f"Run `{run_as} COMMAND --help` for the options of a command.")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("record", help="simulate one human demonstration and record it (RGB-D at 30 Hz)",
+                       description="Simulate a human hand assembling the product once in the PyBullet cell and "
+                                   "record it: camera.json, colour + 16-bit depth frames, and gt/ (scoring only).")
+    p.add_argument("--out", type=Path, required=True, help="output folder for the recording (e.g. runs/d0/demo)")
+    _seed(p)
+    p.add_argument("--order", default=None,
+                   help="comma-separated moved parts in assembly order (default: the paper's "
+                        "gear0,shaft1,gear1,shaft2,gear2,gear3); parts: " + PARTS_HELP)
+    p.add_argument("--layout", choices=("general", "clutter"), default="general",
+                   help="initial part layout: random non-overlapping (general) or among distractors and "
+                        "occluders (clutter) (default: general)")
+    p.add_argument("--person", default="default", metavar="NAME",
+                   help="who demonstrates: " + ", ".join(PERSONS_HELP) + ", or random (drawn from --seed within the "
+                        "population's ranges, pipeline/sim/people.py) (default: default)")
+    p.add_argument("--camera", default="default", metavar="NAME",
+                   help="camera preset: " + ", ".join(CAMERAS_HELP) + " (default: default)")
+    _force(p)
+
+    p = sub.add_parser("replay", help="object-centric representation of a recorded RGB-D video + overlay video",
+                       description="Run detector + 6-DoF tracker over a recording (ours or TUM RGB-D with camera.json) "
+                                   "and write repr/representation.npz and an overlay video.")
+    p.add_argument("demo_dir", type=Path, help="recording folder (ours, or a TUM RGB-D folder with camera.json)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (representation.npz + overlay video)")
+    _force(p)
+
+    p = sub.add_parser("learn", help="segment the demo, build the procedure chain and the DMPs → skill.json",
+                       description="Representation (if absent) → kinetic-energy segmentation → procedure chain with "
+                                   "goal and grasp poses → Cartesian DMP / DA-DMP per procedure → skill.json + plots.")
+    p.add_argument("demo_dir", type=Path, help="recording folder")
+    p.add_argument("--out", type=Path, required=True, help="skill folder to write (skill.json + plots/)")
+    p.add_argument("--repr", type=Path, default=None,
+                   help="representation.npz to learn from (default: DEMO_DIR/../repr/representation.npz, made by "
+                        "`replay` when absent)")
+    _force(p)
+
+    p = sub.add_parser("execute", help="run a learned skill on new random layouts with the simulated UR5",
+                       description="Closed-loop execution (Algorithm 2 of the paper) of skill.json on N new layouts.")
+    p.add_argument("skill_dir", type=Path, help="folder holding skill.json")
+    p.add_argument("--out", type=Path, required=True, help="output folder (execute.json, summary.md)")
+    p.add_argument("--cases", type=int, default=3, help="number of new random layouts (default: 3)")
+    _seed(p)
+    p.add_argument("--scenario", choices=("general", "clutter", "interference"), default="general",
+                   help="layout scenario (default: general)")
+    p.add_argument("--open-loop", action="store_true",
+                   help="the paper's ablation: no re-observation of the part after grasping")
+    _force(p)
+
+    p = sub.add_parser("synth", help="domain-randomised synthetic detector dataset (COCO json + images)")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder")
+    p.add_argument("--images", type=int, required=True, help="number of images")
+    _seed(p)
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default: 2)")
+    p.add_argument("--shard", default=None, help="i/n: write only shard i of n (to split one dataset over machines)")
+    p.add_argument("--size", default="640x480", help="image size WxH; fx scales with W (default: 640x480)")
+    p.add_argument("--p-assembled", type=float, default=None,
+                   help="probability that an image shows some parts already mounted (default: 0.45)")
+    p.add_argument("--p-held", type=float, default=None,
+                   help="probability that the hand (or the robot) in an image holds a part (default: 0.35 hand, "
+                        "0.4 robot); a higher value gives more parts in hand")
+    _force(p)
+
+    p = sub.add_parser("synth-from-recordings", help="detector dataset (COCO) from frames of recorded demos")
+    p.add_argument("recordings", type=Path, nargs="+", help="recording folders written by `record` (with gt/)")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder")
+    p.add_argument("--stride", type=int, default=5, help="every N-th frame (default: 5)")
+    _force(p)
+
+    p = sub.add_parser("train-detector", help="train YOLOX on a synthetic dataset")
+    p.add_argument("dataset", type=Path, nargs="+", help="dataset folder(s) written by `synth` (several are "
+                                                          "concatenated)")
+    p.add_argument("--out", type=Path, required=True, help="weights file to write")
+    p.add_argument("--model", choices=("nano", "tiny"), default="nano", help="model size (default: nano)")
+    p.add_argument("--epochs", type=int, default=30, help="training epochs (default: 30)")
+    p.add_argument("--val", type=Path, default=None, help="COCO val folder (written by `synth`): mAP every epoch")
+    p.add_argument("--input-size", default="640x480",
+                   help="letterbox size WxH, multiples of 32, the same at inference (default: 640x480)")
+    p.add_argument("--crop", default="320x320", help="training crop size WxH of the letterboxed image (default: "
+                                                     "320x320)")
+    p.add_argument("--batch", type=int, default=16, help="images per iteration (default: 16)")
+    p.add_argument("--optimizer", choices=("adamw", "sgd"), default="adamw",
+                   help="adamw (default: fast from scratch on a CPU budget) or sgd (the YOLOX paper's)")
+    p.add_argument("--lr", type=float, default=None, help="base learning rate (default: 4e-3 adamw, 0.01*batch/64 sgd)")
+    p.add_argument("--no-aug-epochs", type=int, default=None,
+                   help="final epochs without Mosaic/MixUp, with the L1 loss (default: 15%% of the epochs)")
+    p.add_argument("--val-images", type=int, default=200, help="at most this many val images per epoch (default: 200)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1; the machine is shared)")
+    p.add_argument("--resume", action="store_true", help="continue from WEIGHTS.ckpt (written after every epoch)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="fine-tune: start from these weights with a fresh optimiser and schedule")
+    p.add_argument("--zoom-prob", type=float, default=0.0,
+                   help="fraction of training crops that are zoomed windows around one box, for the detector's "
+                        "second, zoomed pass over the baseplate (default: 0)")
+    p.add_argument("--zoom-scale", default="1.6,2.4", help="zoom factor range LO,HI of those crops (default: 1.6,2.4)")
+    _seed(p)
+
+    p = sub.add_parser("demo", help="the main job: record → learn → execute on built-in defaults, one summary")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default: runs/demo)")
+
+    p = sub.add_parser("bench", help="run a benchmark: prints a table, writes JSON",
+                       description="Benchmarks of DESIGN.md: " + ", ".join(BENCHES) + ".")
+    p.add_argument("name", choices=BENCHES, help="which benchmark")
+    p.add_argument("--json", type=Path, required=True, dest="json_out", help="where to write the JSON result")
+    _seed(p)
+    return ap
+
+
+# ---------------------------------------------------------------------------- commands
+def _not_yet(what: str, issue: str) -> Callable[[argparse.Namespace], int]:
+    def run(_args: argparse.Namespace) -> int:
+        raise NotImplementedYet(f"{what} is not implemented yet ({issue})")
+    return run
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from pipeline.representation.replay import print_summary, replay
+
+    print_summary(replay(args.demo_dir, args.out, force=args.force))
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    # names checked before the simulator is imported (its import prints a banner on stderr)
+    checks = (("person", args.person, (*PERSONS_HELP, "random")), ("camera", args.camera, CAMERAS_HELP))
+    for flag, name, valid in checks:
+        if name not in valid:
+            raise UserError(f"unknown {flag} {name!r}; valid: {', '.join(valid)}")
+    from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
+
+    cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout, person=args.person,
+                       camera=args.camera)
+    print_summary(record(args.out, cfg, force=args.force))
+    return 0
+
+
+def _range(text: str, flag: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{flag}: expected LO,HI (two numbers), got {text!r}") from None
+    if not 0 < lo <= hi:
+        raise UserError(f"{flag}: expected 0 < LO <= HI, got {text!r}")
+    return lo, hi
+
+
+def cmd_train_detector(args: argparse.Namespace) -> int:
+    from pipeline.representation.detector.train import TrainConfig, parse_wxh, train
+
+    train(TrainConfig(dataset=args.dataset, out=args.out, model=args.model, epochs=args.epochs, val=args.val,
+                      input_hw=parse_wxh(args.input_size, "--input-size"), crop_hw=parse_wxh(args.crop, "--crop"),
+                      batch=args.batch, optimizer=args.optimizer, lr=args.lr, no_aug_epochs=args.no_aug_epochs,
+                      val_images=args.val_images, threads=args.threads, resume=args.resume, init=args.init,
+                      seed=args.seed, zoom_prob=args.zoom_prob, zoom_scale=_range(args.zoom_scale, "--zoom-scale")))
+    return 0
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from pipeline.imitation.learn import learn
+
+    learn(args.demo_dir, args.out, force=args.force, repr_path=args.repr)
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from synth.config import SynthConfig, parse_shard, parse_size
+    from synth.generate import generate, print_summary
+
+    width, height = parse_size(args.size)
+    emphasis = {}
+    if args.p_assembled is not None:
+        emphasis["p_assembled"] = args.p_assembled
+    if args.p_held is not None:
+        emphasis.update(p_hand_holds=args.p_held, p_robot_holds=args.p_held)
+    cfg = SynthConfig(images=args.images, seed=args.seed, width=width, height=height, workers=args.workers,
+                      shard=parse_shard(args.shard), **emphasis)
+    print_summary(generate(args.out, cfg, force=args.force))
+    return 0
+
+
+def cmd_synth_from_recordings(args: argparse.Namespace) -> int:
+    from synth.from_recordings import export, print_summary
+
+    print_summary(export(args.recordings, args.out, stride=args.stride, force=args.force))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from pipeline.bench import run_bench
+
+    return run_bench(args.name, args.json_out, seed=args.seed)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from pipeline.demo import run_demo
+
+    return run_demo(args.out)
+
+
+def cmd_execute(args: argparse.Namespace) -> int:
+    from pipeline.imitation.skill import load_skill
+
+    load_skill(args.skill_dir)  # a bad skill file fails here, before the simulator is even imported
+    from pipeline.reproduction.batch import print_summary, run_execute
+
+    report = run_execute(args.skill_dir, args.out, cases=args.cases, seed=args.seed, scenario=args.scenario,
+                         open_loop=args.open_loop, force=args.force)
+    print_summary(report, args.out)
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "record": cmd_record,
+    "replay": cmd_replay,
+    "learn": cmd_learn,
+    "execute": cmd_execute,
+    "synth": cmd_synth,
+    "synth-from-recordings": cmd_synth_from_recordings,
+    "train-detector": cmd_train_detector,
+    "demo": cmd_demo,
+    "bench": cmd_bench,
+}
+
+
+def main(argv: list[str] | None = None, prog: str = "cli.py") -> int:
+    """Parse ``argv`` (default: ``sys.argv[1:]``), run one command; returns the exit code (2: a user error)."""
+    args = build_parser(prog).parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except UserError as e:
+        sys.stderr.write(f"{prog} {args.command}: error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{prog} {args.command}: interrupted\n")
+        return 130
+
+
+def oneshot() -> int:
+    """The ``oneshot`` console command (pyproject.toml): the same commands as ``python cli.py``."""
+    return main(prog="oneshot")
