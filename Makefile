@@ -1,5 +1,6 @@
 # The two commands a newcomer needs: `make demo` (the main job) and `make test`.
 # Both run `make setup` first, which is idempotent and fast when already done.
+# CI (.ci/run) runs `make lint` (ruff with the rules of pyproject.toml) and then `make test`.
 PY := .venv/bin/python
 
 .PHONY: setup test test-slow demo lint assets
