@@ -49,6 +49,12 @@ def _force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists and is not empty")
 
 
+def _rerun(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
+                   help=f"also write a rerun recording {what}; open it with `rerun FILE.rrd` (an existing file is "
+                        f"replaced only with --force; docs/viewer.md)")
+
+
 def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
     run_as = "python cli.py" if prog == "cli.py" else prog
     ap = _Parser(prog=prog, description=__doc__.split("\n\n")[0].strip(),
@@ -80,6 +86,9 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
                                    "and write repr/representation.npz and an overlay video.")
     p.add_argument("demo_dir", type=Path, help="recording folder (ours, or a TUM RGB-D folder with camera.json)")
     p.add_argument("--out", type=Path, required=True, help="output folder (representation.npz + overlay video)")
+    _rerun(p, "of the demo once the replay is done: the RGB-D frames with the camera pinhole, each part's "
+              "tracked pose with its CAD mesh, the fingertips, the kinetic energy per part, and the procedures of a "
+              "skill.json found beside the representation")
     _force(p)
 
     p = sub.add_parser("learn", help="segment the demo, build the procedure chain and the DMPs → skill.json",
@@ -102,6 +111,9 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
                    help="layout scenario (default: general)")
     p.add_argument("--open-loop", action="store_true",
                    help="the paper's ablation: no re-observation of the part after grasping")
+    _rerun(p, "of the execution once it is done: per case the outcome, phases and force-watch stops as "
+              "events, the peak |Δf| per procedure against the threshold, the force plots, and (from traces/, where "
+              "execute wrote them) the TCP path, the planned DA-DMP path and the |Δf| signal")
     _force(p)
 
     p = sub.add_parser("synth", help="domain-randomised synthetic detector dataset (COCO json + images)")
@@ -170,10 +182,27 @@ def _not_yet(what: str, issue: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
+def _rerun_log(args: argparse.Namespace):
+    """pipeline.viz.rerun_log when ``--rerun`` is given, its file name checked before the stage runs; else None."""
+    if args.rerun is None:
+        return None
+    try:
+        from pipeline.viz import rerun_log
+    except ModuleNotFoundError as e:
+        if (e.name or "").split(".")[0] != "rerun":
+            raise
+        raise UserError("--rerun needs the rerun-sdk package (pinned in requirements.txt; run `make setup`)") from None
+    rerun_log.check_rrd_path(args.rerun, force=args.force)
+    return rerun_log
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
+    viewer = _rerun_log(args)
     from pipeline.representation.replay import print_summary, replay
 
     print_summary(replay(args.demo_dir, args.out, force=args.force))
+    if viewer is not None:
+        viewer.log_replay(args.demo_dir, args.out / "representation.npz", args.rerun)
     return 0
 
 
@@ -258,11 +287,14 @@ def cmd_execute(args: argparse.Namespace) -> int:
     from pipeline.imitation.skill import load_skill
 
     load_skill(args.skill_dir)  # a bad skill file fails here, before the simulator is even imported
+    viewer = _rerun_log(args)
     from pipeline.reproduction.batch import print_summary, run_execute
 
     report = run_execute(args.skill_dir, args.out, cases=args.cases, seed=args.seed, scenario=args.scenario,
                          open_loop=args.open_loop, force=args.force)
     print_summary(report, args.out)
+    if viewer is not None:
+        viewer.log_execution(args.out, args.rerun)
     return 0
 
 

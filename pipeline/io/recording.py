@@ -143,6 +143,10 @@ class Recording:
     def __len__(self) -> int:
         return len(self._rgb)
 
+    def frame_files(self, i: int) -> tuple[Path, Path]:
+        """(colour, depth) image files of frame i as stored, for readers that pass the encoded images on."""
+        return self._rgb[i], self._depth[i]
+
     def frame(self, i: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(rgb uint8 H×W×3, depth_m float32 H×W) of frame i; (None, None) for an unreadable frame."""
         bgr = cv2.imread(str(self._rgb[i]), cv2.IMREAD_COLOR)

@@ -4,7 +4,7 @@
 
     for each case:  build_case(seed + k) ──► Executor (camera → perception → Algorithm 2 on the UR5)
                       └─ after each procedure: 1 s settle ──► scoring (simulator ground truth, after the fact)
-    ──► execute.json + summary.md (+ force plots of failed procedures), through a temp folder
+    ──► execute.json + summary.md (+ force plots of failed procedures, traces/ of every procedure), through a temp folder
 
 The observer is the camera + perception stage (``CameraObserver``); tests pass their own factory.
 """
@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from pipeline.errors import UserError
 from pipeline.io.atomic import atomic_dir
+from pipeline.io.execution_trace import TRACES_DIR, ProcedureTrace, trace_name
 from pipeline.reproduction.executor import ExecConfig, Executor
 from pipeline.reproduction.report import CaseResult, ExecutionReport, ProcedureRecord
 from pipeline.reproduction.safety import plot_force_trace
@@ -87,6 +88,9 @@ def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory:
             if not rec.success and out.status == "released" and not rec.reason:
                 rec.reason = (f"released but not seated ({score.lateral_mm:.1f} mm lateral, "
                               f"{score.height_mm:+.1f} mm height, {score.tilt_deg:.1f}° tilt)")
+            if plot_dir is not None and out.force_trace is not None:
+                _save_trace(out, Path(plot_dir) / TRACES_DIR / trace_name(seed, i + 1, proc.target),
+                            cfg.collision_threshold_n)
             if (not rec.success or out.stops) and plot_dir is not None and out.force_trace is not None:
                 name = f"seed{seed}_{i + 1}_{proc.target}_force.png"
                 plot_force_trace(out.force_trace, Path(plot_dir) / name, cfg.collision_threshold_n, stops=out.stops,
@@ -104,6 +108,14 @@ def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory:
         case.cell.close()
     result.wall_s = time.perf_counter() - t_wall
     return result
+
+
+def _save_trace(out, path: Path, threshold_n: float) -> None:
+    """The procedure's F/T readings, TCP path and planned path as an execution trace (the viewer's input)."""
+    tr = out.force_trace
+    tcp = tr.tcp_m if len(tr.tcp_m) == len(tr.t_s) and len(tr.t_s) else None
+    ProcedureTrace(tr.t_s, tr.delta_n, tr.phase, threshold_n, tcp_t_s=tr.t_s if tcp else None, tcp_m=tcp,
+                   plan_t_s=out.plan_t_s, plan_m=out.plan_m).save(path)
 
 
 def run_execute(skill_dir: Path, out: Path, cases: int = 3, seed: int = 0, scenario: str = "general",

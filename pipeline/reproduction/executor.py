@@ -113,6 +113,8 @@ class ProcedureOutcome:
     insert_status: str = ""
     slip_mm: float | None = None  # in-hand shift (plan → in-hand observation); None: not seen in the hand
     force_trace: object = None
+    plan_t_s: np.ndarray | None = None  # the planned transport (DA-DMP, Eq. 21): simulated seconds …
+    plan_m: np.ndarray | None = None  # … and TCP positions (K, 3) in the robot-base frame; None: no transport
     stops: list = field(default_factory=list)  # safety.Stop of every stop of the watch in this procedure
     handled: str = ""  # what a stop was and how the procedure went on ("seated; contact during release, handled")
     retried: list[str] = field(default_factory=list)  # why each retry was made
@@ -759,6 +761,7 @@ class Executor:
         dmp.configure(start=G.T_to_pq(T_ref_part0), goal=G.T_to_pq(g))
         h_eng = self._engage_height(proc, g)
         h_pre = max(h_eng, self._clear_height(proc))  # the approach passes above the mounted neighbours
+        out.plan_t_s, out.plan_m = self._planned_tcp(dmp, g, T_b_ref, T_P_tcp, h_pre)
         self._follow(dmp, g, T_b_ref, T_P_tcp, h_pre, out, proc, seen)
         # ---- final approach: on the axis above the seat
         mark("align")
@@ -852,6 +855,18 @@ class Executor:
                 self._check(COLLISION, "pressing the gear home")
             self.monitor.set_phase("retreat")  # no re-tare: the fingertips may still touch the gear
             self._check(servo.line(T_above, cfg.descend_speed_m_s), "the retreat after pressing")
+
+    def _planned_tcp(self, dmp, g, T_b_ref, T_P_tcp, h_eng) -> tuple[np.ndarray, np.ndarray]:
+        """The transport as planned before it starts: the DMP's open-loop rollout mapped by Eq. (21) to TCP
+        positions in the base frame, held above the reference's top as :meth:`_follow` holds it. Returns (simulated
+        seconds, (K, 3) m); the online goal updates of the closed loop are not in it."""
+        T, Y = dmp.open_loop()
+        pos = np.empty((len(Y), 3))
+        for k, y in enumerate(Y):
+            T_ref_part = G.pq_to_T(y)
+            T_ref_part[2, 3] = max(T_ref_part[2, 3], g[2, 3] + h_eng)
+            pos[k] = (T_b_ref @ T_ref_part @ T_P_tcp)[:3, 3]
+        return self.cell.t_s + T, pos
 
     def _follow(self, dmp, g, T_b_ref0, T_P_tcp0, h_eng, out, proc, seen) -> None:
         """Step the DMP at the control rate; Eq. (21) maps each pose to the TCP; goal filtering online."""

@@ -96,6 +96,7 @@ class ForceTrace:
     force_n: list[list[float]] = field(default_factory=list)  # f in the sensor frame (3,)
     phase: list[str] = field(default_factory=list)
     watched: list[bool] = field(default_factory=list)  # the watch was armed for this reading
+    tcp_m: list[list[float]] = field(default_factory=list)  # T_base_tcp translation at the reading (FK of the joints)
 
     def peak(self, phase: str | None = None) -> float:
         vals = [d for d, p in zip(self.delta_n, self.phase) if phase is None or p == phase]
@@ -178,6 +179,7 @@ class ForceMonitor:
         tr.force_n.append(f.tolist())
         tr.phase.append(self.phase)
         tr.watched.append(self.armed)
+        tr.tcp_m.append(self.robot.fk(q)[:3, 3].tolist())
         if not self.armed:
             return
         if self.hit:  # stopped: the contact's peak, until the reaction relieves it

@@ -9,6 +9,7 @@ import pytest
 from gt_helpers import GroundTruthObserver, synthetic_skill
 
 from pipeline import geometry as G
+from pipeline.io.execution_trace import ProcedureTrace, trace_name
 from pipeline.io.recording import CameraInfo
 from pipeline.reproduction.batch import run_execute
 from pipeline.reproduction.observer import CameraObserver, mean_pose, snap_upright
@@ -35,6 +36,14 @@ def test_run_execute_writes_a_complete_execute_json(tmp_path):
     assert proc["success"] is True and js["success_rate"] == 1.0, proc
     assert "| shaft1" in (tmp_path / "exec" / "summary.md").read_text()
     assert rep.success_rate == 1.0
+    # every procedure leaves its trace: F/T readings with the TCP at each, and the planned transport
+    tr = ProcedureTrace.load(tmp_path / "exec" / "traces" / trace_name(7, 1, "shaft1"))
+    assert len(tr.t_s) > 100 and np.all(np.diff(tr.t_s) > 0) and tr.threshold_n == 10.0
+    assert {"transport", "insert"} <= set(tr.phase) and tr.tcp_m.shape == (len(tr.t_s), 3)
+    assert tr.plan_m is not None and len(tr.plan_m) > 10
+    # the TCP followed the plan: at the end of the planned transport it is within 2 cm of the plan's end
+    k = np.searchsorted(tr.tcp_t_s, tr.plan_t_s[-1])
+    assert np.linalg.norm(tr.tcp_m[min(k, len(tr.tcp_m) - 1)] - tr.plan_m[-1]) < 0.02
 
 
 def test_report_table_marks_failures_and_collisions():
