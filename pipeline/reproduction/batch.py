@@ -4,7 +4,8 @@
 
     for each case:  build_case(seed + k) ──► Executor (camera → perception → Algorithm 2 on the UR5)
                       └─ after each procedure: 1 s settle ──► scoring (simulator ground truth, after the fact)
-    ──► execute.json + summary.md (+ force plots of failed procedures, traces/ of every procedure), through a temp folder
+    ──► execute.json + summary.md (+ force plots of failed procedures, traces/ of every procedure),
+        through a temp folder
 
 The observer is the camera + perception stage (``CameraObserver``); tests pass their own factory.
 """
