@@ -23,13 +23,24 @@ from pathlib import Path
 # loaded 2-core machine (2.9 vs 16.7 frames/s measured); passive waiting costs nothing when idle.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+from pipeline.bench.options import OPTIONS, help_text
 from pipeline.errors import NotImplementedYet, UserError
 
 PARTS_HELP = "baseplate, shaft1, shaft2, gear0, gear1, gear2, gear3"
 # the names pipeline/sim/people.py and pipeline/sim/camera.py define (tests/sim/test_people.py keeps them equal)
 PERSONS_HELP = ("default", "brisk", "no_pause", "hurried", "slow", "hesitant")
 CAMERAS_HELP = ("default", "close_steep", "far_flat", "kinect_720p")
-BENCHES = ("segmentation", "dmp", "detector", "tracker", "execute", "pipeline", "safety", "people")
+BENCH_HELP = {
+    "segmentation": "kinetic-energy segmentation vs seven peer segmenters on recorded, replayed demos",
+    "dmp": "our Cartesian DMP vs movement_primitives, and DA-DMP vs DMP in the paper's rotation study",
+    "detector": "YOLOX mAP (pycocotools) on frames of recorded demos, and its CPU frame rate",
+    "tracker": "the CAD tracker vs Open3D ICP from the same start on recorded demos",
+    "execute": "closed- vs open-loop execution of a learned skill on new layouts of three scenarios",
+    "pipeline": "record → learn → execute timed stage by stage",
+    "safety": "the force watch: obstacles in each phase of execution, stops and peaks",
+    "people": "learn over a population of persons and cameras: segmentation, chain, execution",
+}
+BENCHES = tuple(BENCH_HELP)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -168,10 +179,28 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default: runs/demo)")
 
     p = sub.add_parser("bench", help="run a benchmark: prints a table, writes JSON",
-                       description="Benchmarks of DESIGN.md: " + ", ".join(BENCHES) + ".")
-    p.add_argument("name", choices=BENCHES, help="which benchmark")
-    p.add_argument("--json", type=Path, required=True, dest="json_out", help="where to write the JSON result")
-    _seed(p)
+                       description="Benchmarks: " + ", ".join(BENCHES) + f"; and `report`. Run `{run_as} bench NAME "
+                                   "--help` for a benchmark's options.")
+    benches = p.add_subparsers(dest="name", metavar="NAME", required=True, parser_class=_Parser,
+                               help="the benchmark to run, or report")
+    for name in BENCHES:
+        b = benches.add_parser(name, help=BENCH_HELP[name], description=BENCH_HELP[name])
+        b.add_argument("--json", type=Path, required=True, dest="json_out", help="where to write the JSON result")
+        _seed(b)
+        for opt in OPTIONS.get(name, ()):
+            if opt.type is bool:
+                b.add_argument(opt.flag, dest=f"opt_{opt.name}", action="store_const", const=True, default=None,
+                               help=help_text(opt))
+            else:
+                b.add_argument(opt.flag, dest=f"opt_{opt.name}", type=opt.type, default=None, choices=opt.choices,
+                               metavar=opt.name.upper(), help=help_text(opt))
+    b = benches.add_parser("report", help="write docs/results.md from the committed bench JSON in docs/bench/",
+                           description="Regenerate the results page from committed bench results: one section per "
+                                       "JSON file, its table as the bench printed it, with the date, commit, seed and "
+                                       "options of its run. The same JSON gives the same page, byte for byte.")
+    b.add_argument("--from", dest="bench_dir", type=Path, default=Path("docs/bench"),
+                   help="folder of bench JSON files (default: docs/bench)")
+    b.add_argument("--out", type=Path, default=Path("docs/results.md"), help="page to write (default: docs/results.md)")
     return ap
 
 
@@ -272,9 +301,15 @@ def cmd_synth_from_recordings(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.name == "report":
+        from pipeline.bench.report import write_report
+
+        write_report(args.bench_dir, args.out)
+        return 0
     from pipeline.bench import run_bench
 
-    return run_bench(args.name, args.json_out, seed=args.seed)
+    given = {opt.name: getattr(args, f"opt_{opt.name}") for opt in OPTIONS.get(args.name, ())}
+    return run_bench(args.name, args.json_out, seed=args.seed, options=given)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

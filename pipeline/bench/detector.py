@@ -10,7 +10,7 @@ once and cached under ``runs/bench_cache/detector/`` (keyed by a hash of the sim
 benches). A part with fewer than ``MIN_VISIBLE_PX`` visible pixels (hidden by the hand or another part) is a
 "don't care" region (COCO iscrowd): neither a miss nor a false positive.
 The recordings have no hand boxes, so the hand class is not scored (``hand``: "not available").
-``DETECTOR_BENCH_WEIGHTS`` scores another weights file than the default (e.g. ``assets/models/yolox_nano_v3.pt``).
+``--weights`` scores another weights file than the default (e.g. ``assets/models/yolox_nano_v3.pt``).
 ``fps_cpu`` is the whole ``Detector.detect`` call (letterbox, network, NMS) at batch 1 with 2 torch threads, on the
 same frames; ``fps_cpu_1thread`` the same with one thread. The machine's load average is recorded beside them: on a
 shared 2-core machine a 2-thread OpenMP team waits for its slower thread at every layer, so under load the 1-thread
@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.bench.options import value
 from pipeline.bench.versions import sim_version
 from pipeline.errors import UserError
 from pipeline.product import PART_NAMES, ROOT
@@ -109,9 +110,15 @@ def _fps_passive(paths: list[Path], threads: int) -> float | None:
     return float(r.stdout.strip().splitlines()[-1])
 
 
+def bench_weights() -> Path:
+    """The weights file the bench scores: ``--weights`` (or its environment variable), else the default."""
+    w = value("detector", "weights")
+    return Path(w) if w else DEFAULT_WEIGHTS
+
+
 def run(seed: int = 0) -> dict:
     del seed  # the demos have fixed seeds (101, 102) so the number is comparable between runs
-    from pipeline.representation.detector import DEFAULT_WEIGHTS, NMS_BACKEND, Detector
+    from pipeline.representation.detector import NMS_BACKEND, Detector
     from pipeline.representation.detector.dataset import read_image_rgb
     from pipeline.representation.detector.evaluate import evaluate
 
@@ -125,9 +132,9 @@ def run(seed: int = 0) -> dict:
         ids += i
     gt = _merge(gts)
     images = [read_image_rgb(p) for p in paths]
-    weights = Path(os.environ.get("DETECTOR_BENCH_WEIGHTS", DEFAULT_WEIGHTS))
+    weights = bench_weights()
     if not weights.is_file():
-        raise UserError(f"DETECTOR_BENCH_WEIGHTS: no weights file {weights}")
+        raise UserError(f"bench detector --weights: no weights file {weights}")
     det = Detector.load(weights)
     m = evaluate(det, images, gt, ids, classes=PART_NAMES)
 
@@ -175,5 +182,5 @@ if __name__ == "__main__":  # python -m pipeline.bench.detector THREADS FRAME...
     from pipeline.representation.detector import DEFAULT_WEIGHTS, Detector
     from pipeline.representation.detector.dataset import read_image_rgb
 
-    weights = Path(os.environ.get("DETECTOR_BENCH_WEIGHTS", DEFAULT_WEIGHTS))  # the bench's weights, not the default
+    weights = bench_weights()  # the bench's weights, not the default
     print(_fps(Detector.load(weights), [read_image_rgb(Path(p)) for p in sys.argv[2:]], int(sys.argv[1])))

@@ -1,13 +1,13 @@
 """Execution benchmark (DESIGN.md ``execute``): closed-loop vs open-loop success over the three scenarios.
 
     $ python cli.py bench execute --json runs/bench/execute.json
-    $ EXEC_BENCH_CASES=2 python cli.py bench execute --json runs/bench/execute_small.json   # fewer cases
-    $ EXEC_BENCH_WORKERS=4 python cli.py bench execute --json …   # cases in parallel (default: 2 processes)
-    $ EXEC_BENCH_OPEN_CASES=2 python cli.py bench execute --json …   # open loop on the first 2 per scenario
+    $ python cli.py bench execute --cases 2 --json runs/bench/execute_small.json   # fewer cases
+    $ python cli.py bench execute --workers 4 --json …   # cases in parallel (default: 2 processes)
+    $ python cli.py bench execute --open-cases 2 --json …   # open loop on the first 2 per scenario
 
 Protocol: one default demonstration (seed 501, never used while developing) is recorded, replayed and
 learned once (cached under runs/bench_cache/execute/); the skill is then executed with perception in the
-loop on ``CASES`` new layouts per scenario (general / clutter / interference, seeds 7000+ never used while
+loop on ``--cases`` new layouts per scenario (general / clutter / interference, seeds 7000+ never used while
 developing), once closed loop (re-observation after grasp, online goal updates) and once open loop (the
 paper's ablation), on the same layouts. Success per procedure as in DESIGN.md, scored from the simulator
 after the fact.
@@ -15,18 +15,24 @@ after the fact.
 
 from __future__ import annotations
 
-import os
-
+from pipeline.bench.options import value
 from pipeline.product import ROOT
 
 CACHE = ROOT / "runs" / "bench_cache" / "execute"
-CASES = {"general": 8, "clutter": 6, "interference": 6}
-if os.environ.get("EXEC_BENCH_CASES"):
-    CASES = {k: int(os.environ["EXEC_BENCH_CASES"]) for k in CASES}
-# open loop on the first OPEN_CASES layouts of each scenario (the ablation; default: all of them)
-OPEN_CASES = {k: min(n, int(os.environ.get("EXEC_BENCH_OPEN_CASES", n))) for k, n in CASES.items()}
+CASES = {"general": 8, "clutter": 6, "interference": 6}  # layouts per scenario unless --cases says otherwise
 SEED0 = {"general": 7000, "clutter": 7100, "interference": 7200}
-WORKERS = int(os.environ.get("EXEC_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
+
+
+def cases() -> tuple[dict[str, int], dict[str, int]]:
+    """Layouts per scenario closed loop, and open loop (the ablation, on the first of the same layouts)."""
+    n = value("execute", "cases")
+    closed = dict(CASES) if n is None else {k: n for k in CASES}
+    m = value("execute", "open_cases")
+    return closed, {k: n if m is None else min(n, m) for k, n in closed.items()}
+
+
+def workers() -> int:
+    return max(1, value("execute", "workers"))
 
 
 def _skill(seed: int):
@@ -76,13 +82,14 @@ def run(seed: int = 0) -> dict:
     from tqdm import tqdm
 
     skill = _skill(seed)
+    closed, open_ = cases()
     jobs = [(skill, mode, scenario, SEED0[scenario] + 10 * seed + k)
-            for mode, cases in (("closed_loop", CASES), ("open_loop", OPEN_CASES))
-            for scenario, n in cases.items() for k in range(n)]
-    # Cases are independent (a fresh seeded cell each); WORKERS processes run them side by side (one core each).
-    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+            for mode, per in (("closed_loop", closed), ("open_loop", open_))
+            for scenario, n in per.items() for k in range(n)]
+    # Cases are independent (a fresh seeded cell each); --workers processes run them side by side (one core each).
+    with ProcessPoolExecutor(max_workers=workers(), mp_context=get_context("spawn")) as pool:
         per_case = list(tqdm(pool.map(_case, jobs), total=len(jobs), desc="execute cases", unit="case"))
-    result: dict = {"skill": str(skill), "workers": WORKERS, "scenarios": {}, "per_case": per_case}
+    result: dict = {"skill": str(skill), "workers": workers(), "scenarios": {}, "per_case": per_case}
     for mode in ("closed_loop", "open_loop"):
         tot = {"cases": 0, "procedures": 0, "successes": 0, "collisions_detected": 0}
         for scenario in CASES:

@@ -1,36 +1,37 @@
 """Population benchmark (DESIGN.md ``people``): segmentation and chain over many persons and cameras.
 
     $ python cli.py bench people --json runs/bench/people.json
-    $ PEOPLE_BENCH_DEMOS=6 python cli.py bench people --seed 9 --json runs/scratch/people_dev.json  # a small set
-    $ PEOPLE_BENCH_EXEC_CASES=3 python cli.py bench people ...   # + execute skills of three persons, 3 layouts each
-    $ PEOPLE_BENCH_PREPARE_ONLY=1 python cli.py bench people ...  # record + replay only; a later run scores
+    $ python cli.py bench people --demos 6 --seed 9 --json runs/bench/people_small.json  # a small set
+    $ python cli.py bench people --exec-cases 3 ...   # + execute skills of three persons, 3 layouts each
+    $ python cli.py bench people --prepare-only ...   # record + replay only; a later run scores
+(options: ``python cli.py bench people --help``; pipeline/bench/options.py)
 
 Protocol:
 * Test demos are drawn with ``--seed`` s as seeds 30000 + 1000 s + k (fresh: a block not used while developing).
   Demo k has style STYLES[k % 6] and camera CAMERAS[(k + k // 12) % 4]: any 12 consecutive demos give every style
   twice and every camera three times, 24 give every style on every camera; each style has as many general as
   clutter layouts; orders are drawn among the valid assembly orders.
-* ``DEV_DEMOS`` further demos (k = 100, 101, ...; random persons, cycling cameras) tune each peer's one main
+* ``--dev`` further demos (k = 100, 101, ...; random persons, cycling cameras) tune each peer's one main
   parameter, as in ``bench segmentation``; ours runs with its defaults.
-* ``DEFAULT_DEMOS`` demos of the default person on the default camera (k = 200, ...) check that its figures hold;
+* ``--default-demos`` demos of the default person on the default camera (k = 200, ...) check that its figures hold;
   they are scored (row person=default) but are not part of the population's "all" row.
 * Ours is the whole ``learn`` (segmentation, chain and goals, grasps, DMPs): a learn that fails counts as mIoU 0 and
   a wrong chain. Peers read the same representation pixel tracks as ours.
-* Rows: all demos, each style, each camera. Optionally (``EXEC_CASES`` > 0) the skills of the first demo of three
+* Rows: all demos, each style, each camera. Optionally (``--exec-cases`` > 0) the skills of the first demo of three
   styles (brisk, no_pause, hesitant; on the default camera where there is one) are executed closed loop on
-  ``EXEC_CASES`` general layouts each (seeds 7600 + 10 seed + k).
+  ``--exec-cases`` general layouts each (seeds 7600 + 10 seed + k).
 Recordings and representations are cached under runs/bench_cache/people/ (a rerun costs only the scoring).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.bench.options import value as option
 from pipeline.bench.segmentation import OURS, _gt, demo_name, prepared_demo, random_order
 from pipeline.bench.versions import perception_version
 from pipeline.errors import UserError
@@ -40,14 +41,6 @@ from pipeline.scoring_segmentation import LabelledInterval, miou, score_segmenta
 from pipeline.sim.camera import CAMERAS
 
 CACHE = ROOT / "runs" / "bench_cache" / "people"
-N_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEMOS", 24))
-DEV_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEV", 3))
-DEFAULT_DEMOS = int(os.environ.get("PEOPLE_BENCH_DEFAULT", 4))  # the default person on the default camera
-EXEC_CASES = int(os.environ.get("PEOPLE_BENCH_EXEC_CASES", 0))
-# record + replay only (the long part), and score in a later run from the cache: the scoring then runs once, with
-# the code as it is at that time
-PREPARE_ONLY = bool(int(os.environ.get("PEOPLE_BENCH_PREPARE_ONLY", 0)))
-WORKERS = int(os.environ.get("PEOPLE_BENCH_WORKERS", min(2, os.cpu_count() or 1)))
 FIRST_SEED = 30000
 STYLES = ("brisk", "no_pause", "hurried", "slow", "hesitant", "random")
 EXEC_STYLES = ("brisk", "no_pause", "hesitant")
@@ -110,18 +103,22 @@ def run(seed: int = 0) -> dict:
 
     from tqdm import tqdm
 
-    plans = ([demo_plan(seed, 100 + k) for k in range(DEV_DEMOS)] + [demo_plan(seed, k) for k in range(N_DEMOS)]
-             + [demo_plan(seed, 200 + k) for k in range(DEFAULT_DEMOS)])
-    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+    n_dev, workers = option("people", "dev"), max(1, option("people", "workers"))
+    plans = ([demo_plan(seed, 100 + k) for k in range(n_dev)]
+             + [demo_plan(seed, k) for k in range(option("people", "demos"))]
+             + [demo_plan(seed, 200 + k) for k in range(option("people", "default_demos"))])
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         list(tqdm(pool.map(_prepare, plans), total=len(plans), desc="demos (record + replay, cached)", unit="demo"))
-    if PREPARE_ONLY:
+    # record + replay only (the long part), and score in a later run from the cache: the scoring then runs once,
+    # with the code as it is at that time
+    if option("people", "prepare_only"):
         return {"prepared": len(plans), "plans": plans, "rows": []}
     data = []
     for plan in plans:
         demo, rep = prepared_demo(plan, CACHE)
         fps = float(json.loads((demo / "camera.json").read_text())["fps"])
         data.append((plan, demo, rep, fps, _gt(demo)))
-    dev, test = data[:DEV_DEMOS], data[DEV_DEMOS:]
+    dev, test = data[:n_dev], data[n_dev:]
     xs = [baseline_input(*rep.motion()[::2], fps) for _, _, rep, fps, _ in data]
     tuned = {m: tune(m, None, [DevDemo(xs[k], [(g.i_start, g.i_end) for g in d[4]]) for k, d in enumerate(dev)],
                      miou) for m in METHODS}
@@ -135,7 +132,7 @@ def run(seed: int = 0) -> dict:
                          "chain_correct": bool(s.chain_correct), "learn_error": err,
                          "demo_s": n / fps})
         for name in METHODS:
-            s = score_segmentation([(g.i_start, g.i_end) for g in gt], segment(name, xs[DEV_DEMOS + k],
+            s = score_segmentation([(g.i_start, g.i_end) for g in gt], segment(name, xs[n_dev + k],
                                                                               tuned[name].param), n)
             per_demo.append({**base, "method": name, "miou": s.miou, "recall": s.recall})
     rows = _group_rows([{**d, "all": "all"} for d in per_demo if d["person"] != "default"], "all")
@@ -149,8 +146,8 @@ def run(seed: int = 0) -> dict:
                                  "error": d["learn_error"]} for d in ours if d["learn_error"]]
     result["best_in_every_row"] = all(max(r["methods"], key=lambda m: r["methods"][m]["miou"]) == OURS
                                       for r in rows)
-    if EXEC_CASES > 0:
-        result["execute"] = _execute(seed, test)
+    if option("people", "exec_cases") > 0:
+        result["execute"] = _execute(seed, test, option("people", "exec_cases"), workers)
     return result
 
 
@@ -172,10 +169,10 @@ def _exec_case(job: tuple) -> dict:
             "reasons": [f"{c.seed} {p.target}: {p.reason}" for p in c.procedures if not p.success]}
 
 
-def _execute(seed: int, test: list) -> dict:
+def _execute(seed: int, test: list, n_cases: int, workers: int) -> dict:
     """Skills of three persons (their first demo on the default camera, else their first), each run closed loop on
-    EXEC_CASES general
-    layouts (seeds 7600 + 10 seed + k, never used while developing), WORKERS cases side by side."""
+    ``n_cases`` general layouts (seeds 7600 + 10 seed + k, never used while developing), ``workers`` cases side by
+    side."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
@@ -195,9 +192,9 @@ def _execute(seed: int, test: list) -> dict:
             out[style] = {"demo_seed": plan["seed"], "learn_error": str(e), "cases": 0, "procedures": 0, "successes": 0}
             continue
         out[style] = {"demo_seed": plan["seed"]}
-        case_seeds = [7600 + 10 * seed + k for k in range(EXEC_CASES)]
+        case_seeds = [7600 + 10 * seed + k for k in range(n_cases)]
         jobs += [(style, str(skill), str(CACHE / demo_name(plan) / f"exec_{s}"), s) for s in case_seeds]
-    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         cases = list(pool.map(_exec_case, jobs))
     for style, v in out.items():
         if "learn_error" in v:

@@ -3,19 +3,18 @@
     $ python cli.py bench pipeline --json runs/bench/pipeline.json
 
 One default demonstration (seed 401 + seed, never used while developing) is recorded, replayed, learned
-and executed on ``CASES`` general layouts, each stage timed. ``learn_s`` is what ``learn`` costs from the
+and executed on ``--cases`` general layouts, each stage timed. ``learn_s`` is what ``learn`` costs from the
 raw video (replay + learn, as ``learn`` runs replay when no representation exists); both parts are also
 given alone. ``learn_realtime_factor`` = learn_s / demo_seconds.
 """
 
 from __future__ import annotations
 
-import os
 import time
 
+from pipeline.bench.options import value
 from pipeline.product import ROOT
 
-CASES = int(os.environ.get("PIPELINE_BENCH_CASES", 2))
 OUT = ROOT / "runs" / "bench_cache" / "pipeline"
 
 
@@ -35,7 +34,8 @@ def run(seed: int = 0) -> dict:
     learn(OUT / "demo", OUT / "skill", force=True, repr_path=OUT / "repr" / "representation.npz", progress=False)
     learn_only_s = time.perf_counter() - t
     t = time.perf_counter()
-    report = run_execute(OUT / "skill", OUT / "exec", cases=CASES, seed=5000 + seed, scenario="general",
+    n_cases = max(1, value("pipeline", "cases"))
+    report = run_execute(OUT / "skill", OUT / "exec", cases=n_cases, seed=5000 + seed, scenario="general",
                          open_loop=False, force=True)
     execute_s = time.perf_counter() - t
     demo_s = float(summary["duration_s"])
@@ -49,8 +49,8 @@ def run(seed: int = 0) -> dict:
         "learn_only_s": learn_only_s,
         "learn_s": replay_s + learn_only_s,
         "learn_realtime_factor": (replay_s + learn_only_s) / demo_s,
-        "execute_s_per_case": execute_s / CASES,
-        "cases": CASES,
+        "execute_s_per_case": execute_s / n_cases,
+        "cases": n_cases,
         "success_rate": report.success_rate,
     }
 

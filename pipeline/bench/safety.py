@@ -1,7 +1,7 @@
 """Safety benchmark: an obstacle in each phase of a procedure, stopped by the force watch, and the run goes on.
 
     $ python cli.py bench safety --json runs/bench/safety.json            # 12 phases x 8 seeds
-    $ SAFETY_BENCH_SEEDS=3 python cli.py bench safety --json runs/bench/safety_3.json   # 3 seeds per phase
+    $ python cli.py bench safety --seeds 3 --json runs/bench/safety_3.json   # 3 seeds per phase
 
 Protocol: the default demonstration's learned skill (the execute bench's, cached), on general layouts of seeds
 8000 + 10·phase + k (never used while developing); in its first procedure an obstacle appears in one phase
@@ -14,14 +14,12 @@ whether a part that ended within the success tolerance was reported failed (must
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 
 import numpy as np
 
 from pipeline.reproduction.scenarios import SAFETY_PHASES
 
-SEEDS = int(os.environ.get("SAFETY_BENCH_SEEDS", 8))  # seeds per phase (a smaller run: SAFETY_BENCH_SEEDS=2)
 SEED0 = 8000
 HARD_LIMIT_N = 15.0
 
@@ -88,12 +86,13 @@ def run(seed: int = 0) -> dict:
 
     from tqdm import tqdm
 
-    from pipeline.bench.execute import WORKERS, _skill
+    from pipeline.bench.execute import _skill, workers
+    from pipeline.bench.options import value
 
     skill_dir = _skill(seed)
     jobs = [(skill_dir, ph, SEED0 + 100 * seed + 10 * k + j) for k, ph in enumerate(SAFETY_PHASES)
-            for j in range(SEEDS)]
-    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=get_context("spawn")) as pool:
+            for j in range(value("safety", "seeds"))]
+    with ProcessPoolExecutor(max_workers=workers(), mp_context=get_context("spawn")) as pool:
         cases = list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="safety cases", unit="case"))
     return summarise(cases, str(skill_dir))
 

@@ -8,8 +8,8 @@ Protocol:
 * Demos are recorded with ``record`` (seeds 300+ : never used while developing; orders drawn among the valid
   assembly orders, layouts alternating general / clutter), and replayed by ``replay`` (detector + tracker):
   every method reads the same representation pixel trajectories, never ground truth.
-* ``DEV_DEMOS`` demos tune each peer's one main parameter (:func:`pipeline.imitation.baselines.tune`, by mIoU);
-  the ``TEST_DEMOS`` others are scored. Ours runs with its defaults (it was developed on other seeds).
+* ``--dev`` demos tune each peer's one main parameter (:func:`pipeline.imitation.baselines.tune`, by mIoU);
+  the ``--test`` others are scored. Ours runs with its defaults (it was developed on other seeds).
 * Ground truth (scoring only): gt/procedures.json intervals [lift, release) with O+ / O⊥.
 Recordings and representations are cached, so a rerun costs only the segmentation.
 """
@@ -17,11 +17,11 @@ Recordings and representations are cached, so a rerun costs only the segmentatio
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.bench.options import value
 from pipeline.bench.versions import perception_version
 from pipeline.imitation.baselines import METHODS, DevDemo, baseline_input, segment, tune
 from pipeline.imitation.chain import procedure_chain
@@ -31,8 +31,6 @@ from pipeline.product import ROOT, load_assembly
 from pipeline.scoring_segmentation import LabelledInterval, miou, score_segmentation
 
 CACHE = ROOT / "runs" / "bench_cache" / "segmentation"
-DEV_DEMOS = int(os.environ.get("SEG_BENCH_DEV", 3))
-TEST_DEMOS = int(os.environ.get("SEG_BENCH_TEST", 10))
 FIRST_SEED = 300
 OURS = "kinetic_energy"
 
@@ -101,13 +99,14 @@ def _ours(rep: Representation, fps: float, K: np.ndarray | None = None) -> list[
 def run(seed: int = 0) -> dict:
     from tqdm import tqdm
 
-    plans = [demo_plan(seed, k) for k in range(DEV_DEMOS + TEST_DEMOS)]
+    n_dev = value("segmentation", "dev")
+    plans = [demo_plan(seed, k) for k in range(n_dev + value("segmentation", "test"))]
     data = []
     for plan in tqdm(plans, desc="demos (record + replay, cached)", unit="demo"):
         demo, rep = prepared_demo(plan)
         fps = float(json.loads((demo / "camera.json").read_text())["fps"])
         data.append((plan, demo, rep, fps, _gt(demo)))
-    dev, test = data[:DEV_DEMOS], data[DEV_DEMOS:]
+    dev, test = data[:n_dev], data[n_dev:]
     xs = [baseline_input(*rep.motion()[::2], fps) for _, _, rep, fps, _ in data]  # the same input as ours
     tuned = {m: tune(m, None, [DevDemo(xs[k], [(g.i_start, g.i_end) for g in d[4]]) for k, d in enumerate(dev)],
                      miou) for m in METHODS}
@@ -120,7 +119,7 @@ def run(seed: int = 0) -> dict:
             if name == OURS:
                 s = score_segmentation(gt, _ours(rep, fps, camera_K(demo)), n, chain=True)
             else:
-                pred = segment(name, xs[DEV_DEMOS + k], tuned[name].param)
+                pred = segment(name, xs[n_dev + k], tuned[name].param)
                 s = score_segmentation([(g.i_start, g.i_end) for g in gt], pred, n)
             scores.append(s)
             per_demo.append({"method": name, "seed": plan["seed"], "miou": s.miou, "recall": s.recall,

@@ -6,7 +6,7 @@
 
 Protocol. Each demo (seeds not used in development; recorded with ``record`` defaults and cached)
 is replayed by :class:`Perception` exactly as ``cli.py replay`` does. The detection source is the
-trained detector (default); ``boxes="gt"`` (or ``TRACKER_BENCH_BOXES=gt``) feeds boxes of the
+trained detector (default); ``boxes="gt"`` (``bench tracker --boxes gt``) feeds boxes of the
 simulator's segmentation instead, for use before detector weights exist — the result says which.
 The ICP baseline (Open3D ``registration_icp``, point-to-plane, 1 cm then 5 mm correspondence
 distance) tracks every part frame to frame from the *same initial poses* as ours: whenever our
@@ -32,7 +32,6 @@ Medians are over visible frames with a valid estimate.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from pipeline import geometry as G
+from pipeline.bench.options import value
 from pipeline.errors import UserError
 from pipeline.io.recording import Recording
 from pipeline.product import PART_NAMES, ROOT
@@ -221,9 +221,9 @@ def bench_demo(folder: Path, boxes: str = "detector", max_frames: int | None = N
 
 
 def run(seed: int = 0, boxes: str | None = None, max_frames: int | None = None) -> dict:
-    boxes = boxes or os.environ.get("TRACKER_BENCH_BOXES", "detector")
+    boxes = boxes or value("tracker", "boxes")
     if boxes not in ("detector", "gt"):
-        raise UserError(f"TRACKER_BENCH_BOXES must be 'detector' or 'gt', not {boxes!r}")
+        raise UserError(f"--boxes must be 'detector' or 'gt', not {boxes!r}")
     detect = load_default_detector() if boxes == "detector" else None  # missing weights: fail before any work
     seeds = SEEDS if seed == 0 else (*SEEDS, seed)
     demos = [bench_demo(demo_folder(s), boxes, max_frames, detect=detect) for s in seeds]
