@@ -5,7 +5,7 @@
 Data flow::
 
     demo/ (RGB-D)  ──replay if absent──►  repr/representation.npz  (pixels, poses, valid per part)
-        │                                      │ Algorithm 1 (segmentation.py)
+        │                                      │ Algorithm 1 (segmentation/)
         │                                      ▼
         │                               procedures: O+, O⊥, [i_start, i_end)
         │ colour + depth at t_start            │ chain.py: goal T_ref_target, demo trajectory in O⊥

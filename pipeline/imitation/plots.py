@@ -1,11 +1,16 @@
-"""Plots of a learned skill: per procedure, the demo trajectory of O+ in O⊥'s frame vs the DMP reproduction."""
+"""Plots of a learned skill: the kinetic energy with the procedures found in it (the reference paper's Fig. 3), and
+per procedure, the demo trajectory of O+ in O⊥'s frame vs the DMP reproduction."""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pipeline.io.atomic import atomic_write_bytes
+
+if TYPE_CHECKING:  # the segmentation package re-exports plot_energy: no import of it at run time
+    from pipeline.imitation.segmentation import Segmentation
 
 
 def plot_procedures(skill, path: Path) -> None:
@@ -40,4 +45,42 @@ def plot_procedures(skill, path: Path) -> None:
     fig.suptitle("Object-centric trajectories of O+ in O⊥'s frame: demonstration vs learned DMP")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def plot_energy(seg: Segmentation, path: Path) -> None:
+    """Write a Fig. 3-style PNG: per-part moving energy stacked, raw total, threshold, labelled procedures."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    t = seg.t
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.stackplot(t, (seg.energy_per_part * seg.moving).T, labels=seg.labels, alpha=0.85)
+    ax.plot(t, seg.energy_raw_per_part.sum(axis=1), color="0.4", lw=0.6, label="raw total (Eq. 16)")
+    ax.axhline(seg.threshold, color="k", ls="-", lw=0.8, label=f"threshold Ŵ = {seg.threshold:.3g}")
+    ax.axhline(seg.noise_floor.sum(), color="k", ls=":", lw=0.8, label="noise floor Σ")
+    top = max(float(seg.energy_total.max(initial=0.0)), 1e-12)
+    for p in seg.procedures:
+        ax.axvspan(p.t_start, p.t_end, color="tab:green", alpha=0.12)
+        ax.text(
+            0.5 * (p.t_start + p.t_end),
+            1.0,
+            f"{p.target} → {p.reference}",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            transform=ax.get_xaxis_transform(),
+        )
+    ax.set(
+        xlabel="time (s)",
+        ylabel="kinetic energy (m·px²/s²)",
+        xlim=(t[0], t[-1]),
+        ylim=(0, 1.05 * top),
+        title="Procedure changepoints (Algorithm 1): O+ → O⊥\n",
+    )
+    fig.legend(loc="outside right upper", fontsize=7)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
     atomic_write_bytes(Path(path), buf.getvalue())

@@ -1,0 +1,207 @@
+"""Motion of each part, with what the hand hides: the input Algorithm 1, step 2 sums over.
+
+The paper sums Eq. (16) over all parts. On a tracked demo a part is often lost under the hand that moves it, and
+a resting part jitters when the hand covers it or is bumped. Per part, this module keeps the runs of energy that
+are real motions (seen for >= t̂ and displacing the part), rejects bumps and occlusion jitter, and infers the motion
+inside losses: a motion seen from a loss's end began inside it, and a part re-found at rest far from where it was
+lost moved while hidden (:func:`_hidden_moves`). The hand's timing (its grasp closing, its release and withdrawal)
+bounds when a hidden motion can have begun and ended.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.imitation.segmentation.config import (
+    CONTINUATION_FACTOR,
+    HIDDEN_MOVE_FACTOR,
+    KineticEnergyConfig,
+)
+from pipeline.imitation.segmentation.energy import EnergyFeatures, _bridge, _energy
+from pipeline.intervals import runs as _runs
+
+
+def _clearance_frames(cfg: KineticEnergyConfig, fps: float) -> int:
+    """Frames from the release to the part seen again as the hand withdraws (``hand_clearance_s``): the latest a
+    motion hidden by the hand can have ended before the part is re-found (_motion_mask, _hidden_moves, _trim)."""
+    return int(round(cfg.hand_clearance_s * fps))
+
+
+def _grasp_frames(cfg: KineticEnergyConfig, fps: float) -> int:
+    """Frames from a resting part's loss under the reaching hand to its lift (``hand_grasp_s``): the earliest a
+    motion hidden by the hand can have begun (_motion_mask, _hidden_moves, _trim)."""
+    return int(round(cfg.hand_grasp_s * fps))
+
+
+def _onset_frames(d_px: float, v_px_s: float, fps: float, room: int) -> int:
+    """Frames a motion seen only from its first known frame (``v_px_s`` fast, ``d_px`` from where the part rested
+    before it was lost) has been going on: from rest at constant acceleration, d = ½ a τ² and v = a τ give
+    τ = 2 d / v. At most ``room`` (the loss: the part rested where it was last seen); 0 without evidence."""
+    if not (np.isfinite(d_px) and d_px > 0 and v_px_s > 0):
+        return 0
+    return int(min(room, np.ceil(2.0 * d_px / v_px_s * fps)))
+
+
+def _onset_after_grasp(d_px: float, v_px_s: float, fps: float, loss: int, cfg: KineticEnergyConfig) -> int:
+    """:func:`_onset_frames` for a motion seen first as the part is re-found after a ``loss`` frames long: it began
+    inside the loss, but not before the fingers closed on the part (``hand_grasp_s`` after the loss began)."""
+    return _onset_frames(d_px, v_px_s, fps, max(loss - _grasp_frames(cfg, fps), 1))
+
+
+def _rest_position(pos: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Median known position over frames [a, b) of one part, shape (2,); NaN if none."""
+    seg = pos[max(a, 0) : max(b, 0)]
+    seg = seg[np.isfinite(seg).all(axis=1)]
+    return np.median(seg, axis=0) if len(seg) else np.full(2, np.nan)
+
+
+def _position_near(pos: np.ndarray, i: int, s: int, after: bool) -> np.ndarray:
+    """Rest position just after (or before) frame i, falling back to the other side."""
+    first, second = ((i, i + s), (i - s, i)) if after else ((i - s, i), (i, i + s))
+    p = _rest_position(pos, *first)
+    return p if np.isfinite(p).all() else _rest_position(pos, *second)
+
+
+def _loss_before(known: np.ndarray, i: int) -> int:
+    """First frame of the loss (run of unknown frames) that ends just before frame i; i if frame i-1 is known."""
+    seen = np.flatnonzero(known[:i])
+    return int(seen[-1]) + 1 if len(seen) else 0
+
+
+def _loss_after(known: np.ndarray, i: int) -> int:
+    """End (exclusive) of the loss that starts at frame i; i if frame i is known."""
+    seen = np.flatnonzero(known[i:])
+    return i + int(seen[0]) if len(seen) else len(known)
+
+
+def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float,
+                 mass: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kept motion runs, rejected runs and energy inferred inside losses of part j, each shape (T,).
+
+    A run of energy above the part's noise floor is a motion only if it is seen for >= t̂ (the paper's assumption 2:
+    no procedure is shorter) and displaces the part by >= min_displacement_px. A hand bumping a resting part
+    (short) and apparent motion of a part occluded by the hand (long but the part ends where it was) fail the
+    test, so they never become a procedure nor add to an O+ / O⊥ energy.
+    A kept run that begins as the part re-appears from a loss (the hand closing on it hides it at the lift: seed
+    501, gear1 re-found 0.33 s after its lift, already at 90 px/s) started inside the loss: the run is extended
+    back by τ = 2 d / v (:func:`_onset_frames`) with the energy ramping up as (k/τ)², and symmetrically a run that
+    ends as the part is lost while still moving and re-appears at rest elsewhere (``infer_in_losses``).
+    A part seen at rest, lost, and re-found at rest far from there (HIDDEN_MOVE_FACTOR) moved while hidden with no
+    motion seen at all (seed 408: shaft1 paused above its hole, was pushed in under the hand and re-found seated
+    18 px lower): the loss up to the hand's clearance before it is seen again is a motion run of its own, at the
+    energy of the slowest motion that covers that distance in that time (:func:`_hidden_moves`).
+    """
+    above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
+    above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
+    keep, reject = np.zeros_like(above), np.zeros_like(above)
+    s = int(round(cfg.settle_s * fps))
+    fill = np.zeros(len(above))
+    known, pos, speed = f.known[:, j], f.position[:, j], np.linalg.norm(f.velocity[:, j], axis=1)
+    last_end, last_left = None, np.full(2, np.nan)  # end of the last kept run, where it left the part
+    for a, b in _runs(above):
+        p_start, p_end = _position_near(pos, a, s, False), _position_near(pos, b, s, True)
+        p_left = p_end  # where the run leaves the part: where it is re-found at rest if it was lost moving
+        k_in = k_out = 0  # frames of motion inferred inside the loss before / after the run
+        hidden_s = 0.0  # … where the part moved far while hidden: evidence of motion (HIDDEN_MOVE_FACTOR)
+        if cfg.infer_in_losses and (l0 := _loss_before(known, a)) < a:  # seen first already moving
+            rest = _rest_position(pos, l0 - s, l0)
+            d = float(np.linalg.norm(pos[a] - rest))
+            k_in = _onset_after_grasp(d, speed[a], fps, a - l0, cfg)
+            if k_in and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+                p_start, hidden_s = rest, hidden_s + k_in / fps
+        if cfg.infer_in_losses and (l1 := _loss_after(known, b)) > b and l1 < len(known):  # lost while moving
+            rest = _rest_position(pos, l1, l1 + s)
+            d = float(np.linalg.norm(rest - pos[b - 1]))
+            k_out = _onset_frames(d, speed[b - 1], fps, l1 - b)
+            if k_out:
+                p_left = rest
+            if k_out and d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+                if l1 - b <= cfg.max_hidden_motion_s * fps:
+                    # re-found at rest far from where it was lost: the hand moved it while hiding it, and let go
+                    # no later than hand_clearance_s before it is seen again (the bound _trim uses too). τ = 2d/v
+                    # alone rests on the speed in the last frame before the loss, an SG derivative at a loss's
+                    # edge (seed 806: shaft1 pushed into its hole under the hand, hidden 3.5 s; 1 px more at the
+                    # edge gave τ = 12 instead of 89 frames, and its procedure ended 76 frames early)
+                    k_out = max(k_out, l1 - _clearance_frames(cfg, fps) - b)
+                p_end, hidden_s = rest, hidden_s + k_out / fps
+        disp = np.linalg.norm(p_end - p_start)
+        moved = not np.isfinite(disp) or disp >= cfg.min_displacement_px  # unseen on a side: no evidence of a bump
+        # … or carried far and back: a person who lifts a part and puts it down again where it stood before grasping
+        # it anew carries it lift_away_m or more (seen in the image) for a net few millimetres; a bump strays a few
+        # millimetres, the track of a part covered by the hand up to ~3 cm (a shaft while a gear is put onto it)
+        # (test_a_part_put_down_and_grasped_again_is_one_procedure)
+        seen = known[a:b]
+        if not moved and seen.any() and np.isfinite(p_start).all():
+            away = np.linalg.norm(pos[a:b][seen] - p_start, axis=1).max()
+            moved = bool(away >= cfg.lift_away_m * cfg.px_per_m)
+        # a loss inside the run is no evidence of motion; one the part left displaced is (seed 311: gear2 hidden
+        # by the hand from its lift to above shaft2, seen for 0.2 s before the pause there: a 0.2 s run, kept)
+        seen_s = f.known[a:b, j].sum() / fps + hidden_s
+        ok = seen_s >= cfg.t_hat_s and moved
+        # shorter than t̂ but far (CONTINUATION_FACTOR) soon after a motion of the same part: the same procedure going
+        # on after a pause — t̂ bounds procedures, not their pieces (seed 309: shaft1 paused 1.5 s above its hole,
+        # then pushed in 18 px in 0.5 s, mostly under the hand; seen moving 0.37 s). Far from where that motion
+        # left it, not only from where this run began: a slow push under the hand is seen as steps, a held track
+        # and a jump (seed 909: shaft2 pushed 11 px into its hole in four runs of 3-9 px), and a run lost while
+        # moving leaves the part where it is re-found (seed 909: gear1 seen lowered 9 px onto shaft1, then
+        # hidden by the hand, re-found 9 px lower still)
+        if not ok and last_end is not None and a - last_end <= cfg.continuation_gap_s * fps:
+            far = CONTINUATION_FACTOR * cfg.min_displacement_px
+            ok = bool(disp >= far or np.linalg.norm(p_left - last_left) >= far)
+        if ok:
+            last_end, last_left = b, p_left
+        (keep if ok else reject)[a:b] = True
+        if not (ok and cfg.infer_in_losses):
+            continue
+        # a loss inside the run (bridged above): the part went on moving while hidden, at an unknown speed. Its
+        # energy there is unknown, not zero: the floor keeps W̄ > 0, so the run stays one interval. With zeros,
+        # the frame the part is re-found in (seed 302: gear3 hidden by the hand for 3 s onto shaft2) was a 1-frame
+        # interval, and Algorithm 1 raised Ŵ until the slow insertions of every procedure were cut off.
+        for p, q in _runs(~known[a:b]):  # … but a part hidden for longer than a procedure lasts is not moving
+            if q - p <= cfg.max_hidden_motion_s * fps:  # all that time (seed 408: shaft1 hidden for 23 s in its hole)
+                fill[a + p : a + q] = f.noise_floor[j]
+        fill[a - k_in : a] = f.energy[a, j] * (np.arange(1, k_in + 1) / (k_in + 1)) ** 2  # the onset ramp
+        keep[a - k_in : a] = True
+        fill[b : b + k_out] = f.energy[b - 1, j] * (np.arange(k_out, 0, -1) / (k_out + 1)) ** 2
+        keep[b : b + k_out] = True
+    if cfg.infer_in_losses:
+        for a, b, e in _hidden_moves(f, j, keep, cfg, fps, mass):
+            keep[a:b], fill[a:b] = True, e
+    return keep, reject, fill
+
+
+def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnergyConfig, fps: float,
+                  mass: float) -> list[tuple[int, int, float]]:
+    """(start, end, energy) of motions of part j that happened inside a loss: the part rested before it (no kept
+    run ends where the loss begins; a kept run where it is re-found may reach back into the loss, not over all of
+    it), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from where it was lost — farther than the
+    tracker's re-initialisation bias. The motion starts ``hand_grasp_s`` after it is lost (the hand closed on it or
+    pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew; a loss too
+    short for both holds no move: seed 903, a re-initialisation elsewhere), at the constant speed that covers the
+    distance in that time (for the "power" form, no speed is known: the noise floor). A loss longer than
+    ``max_hidden_motion_s`` is no evidence of when the part moved: skipped.
+    Glimpses — the part seen for less than t̂ between two losses — are part of the loss: no rest is read from
+    them (seed 703: gear0 lowered 22 px onto its seat under the hand, seen for 8 and 3 frames on the way down,
+    so no single loss moved it 15 px, and its procedure ended 67 frames early)."""
+    known, pos, s = f.known[:, j], f.position[:, j], int(round(cfg.settle_s * fps))
+    clear = _clearance_frames(cfg, fps)
+    lost = ~known
+    for a, b in _runs(known):
+        if a > 0 and b < len(known) and b - a < cfg.t_hat_s * fps:
+            lost[a:b] = True
+    out = []
+    for l0, l1 in _runs(lost):
+        if l0 == 0 or l1 >= len(known) or keep[l0 - 1] or (l1 - l0) > cfg.max_hidden_motion_s * fps:
+            continue
+        if keep[l1] and keep[l0:l1].all():  # seen moving as it is re-found, inferred back over the whole loss
+            continue
+        d = float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - _rest_position(pos, l0 - s, l0)))
+        if not d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+            continue
+        start, end = l0 + _grasp_frames(cfg, fps), l1 - clear
+        if end <= start:  # no time for the hand to close on it, move it and withdraw: a re-initialisation elsewhere
+            continue
+        v = np.array([[d / ((end - start) / fps), 0.0]])
+        e = float(_energy(v, np.zeros_like(v), mass, cfg, fps)[0])  # ("power": 0 without an acceleration)
+        out.append((start, end, max(e, float(f.noise_floor[j]))))
+    return out
