@@ -52,7 +52,7 @@ def _section(path: Path, shown: Path) -> str:
     if name not in IMPLEMENTED:
         raise UserError(f"{path}: no known bench name in its 'bench' field ({name!r})")
     mod = importlib.import_module(IMPLEMENTED[name])
-    when = f"measured {result.get('date', 'on an unrecorded date')} at commit {result.get('commit', 'unrecorded')}"
+    when = f"Measured {result.get('date', 'on an unrecorded date')} at commit {result.get('commit', 'unrecorded')}"
     wall = result.get("wall_s")
     lines = [f"## {name}: `{shown.as_posix()}`", "",
              f"{when}, seed {result.get('seed', 0)}" + (f", {wall / 60:.1f} min of wall time" if wall else "") + ".",
