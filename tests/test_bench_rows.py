@@ -31,7 +31,7 @@ def test_detector_rows_name_the_backend_and_the_plate_zoom():
     assert out[1][1:] == ["-", "-"]  # a class without a score shows none
     assert any("onnxruntime + plate zoom 2x" in s for s in labels)
     assert ["fps_cpu (PyTorch backend, 2 threads)", 25.0, ""] in out
-    old = {k: v for k, v in r.items() if k not in ("backend", "plate_zoom", "fps_cpu_torch")}  # a session-9 JSON
+    old = {k: v for k, v in r.items() if k not in ("backend", "plate_zoom", "fps_cpu_torch")}  # an older JSON
     _, out = det_rows(old)
     assert any("640x480, torch, 2 threads" in row[0] for row in out)
     assert not any("PyTorch backend" in row[0] for row in out)

@@ -1,8 +1,7 @@
 """Code versions that key the benches' caches: a cached recording, representation or skill is reused only by
 the code that made it (a tracker change must not be measured on representations of the tracker before it).
 A Python file counts by what it does: its syntax tree without docstrings (comments and layout never reach the
-tree), so a documentation edit does not re-key the caches (since session 11: before, one docstring in
-pipeline/representation re-keyed every cached representation, and a re-key costs ~2 min of replay per demo).
+tree), so a documentation edit does not re-key the caches (a re-key costs ~2 min of replay per demo).
 
     >>> sim_version(), perception_version(), imitation_version()   # 10 hex digits each
 """
