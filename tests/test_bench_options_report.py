@@ -122,3 +122,10 @@ def test_report_refuses_a_bad_file(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(UserError, match="no .json"):
         render(tmp_path / "empty")
+
+
+
+def test_committed_results_page_is_what_the_committed_json_gives(monkeypatch):
+    """docs/results.md is generated: it must be what `bench report` makes from docs/bench/ as committed."""
+    monkeypatch.chdir(ROOT)
+    assert render(Path("docs/bench")) == Path("docs/results.md").read_text()
