@@ -1,0 +1,94 @@
+"""The executor's outcomes on fixed cases do not change when its code is reorganised (issue 22, item 2).
+
+    .venv/bin/python tests/reproduction/test_refactor_keeps_outcomes.py --write    # record the fixture again
+
+``refactor_outcomes.json`` beside this file holds, per case and procedure, what ``run_execute`` reported
+(success, errors, peak force, duration, insertion status, the trace's length and the planned transport's end)
+with the executor as it was before the phases of Algorithm 2 were split out of ``Executor._run``. The
+simulation is deterministic, so a pure reorganisation gives the same numbers to the last digit; the test
+allows 1e-6 (mm, °, N, s) and compares booleans and strings exactly. A change of behaviour that is meant
+must record the fixture again and say why in its commit.
+
+The first case runs in ``make test`` (about 40 s); all of them under ``-m slow``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from gt_helpers import GroundTruthObserver, synthetic_skill  # noqa: E402
+
+from pipeline.io.execution_trace import ProcedureTrace, trace_name  # noqa: E402
+from pipeline.reproduction.batch import run_execute  # noqa: E402
+from pipeline.sim.camera import CameraConfig  # noqa: E402
+
+FIXTURE = Path(__file__).with_name("refactor_outcomes.json")
+# name: (parts in order, seed, scenario, open loop)
+CASES = {
+    "shaft1_gear1_seed7": (["shaft1", "gear1"], 7, "general", False),
+    "three_parts_seed8": (["gear0", "shaft1", "gear1"], 8, "general", False),
+    "three_parts_seed9_open_loop": (["gear0", "shaft1", "gear1"], 9, "general", True),
+    "three_parts_seed10_clutter": (["gear0", "shaft1", "gear1"], 10, "clutter", False),
+}
+FLOATS = ("position_error_mm", "tilt_error_deg", "lateral_mm", "height_mm", "peak_force_n", "duration_s",
+          "slip_mm", "n_readings", "plan_end_m")
+EXACT = ("target", "reference", "success", "collision", "reason", "insert_status", "reaction", "handled",
+         "n_stops")
+
+
+def run_outcomes(name: str) -> list[dict]:
+    """Execute case ``name`` of CASES (tiny camera, ground-truth observer with 0.5 mm / 0.005 rad noise)."""
+    parts, seed, scenario, open_loop = CASES[name]
+    cam = CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny", depth_noise=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        synthetic_skill(parts).save(tmp / "skill" / "skill.json")
+        rep = run_execute(tmp / "skill", tmp / "exec", cases=1, seed=seed, scenario=scenario, open_loop=open_loop,
+                          camera=cam, observer_factory=lambda cell: GroundTruthObserver(cell, 0.0005, 0.005,
+                                                                                      seed=seed))
+        rows = []
+        for k, p in enumerate(rep.cases[0].procedures):
+            path = tmp / "exec" / "traces" / trace_name(seed, k + 1, p.target)
+            tr = ProcedureTrace.load(path) if path.exists() else None
+            plan_end = None if tr is None or tr.plan_m is None else [float(v) for v in tr.plan_m[-1]]
+            rows.append({"target": p.target, "reference": p.reference, "success": bool(p.success),
+                         "collision": bool(p.collision), "reason": p.reason, "insert_status": p.insert_status,
+                         "reaction": p.reaction, "handled": p.handled, "n_stops": len(p.stops),
+                         "position_error_mm": p.position_error_mm, "tilt_error_deg": p.tilt_error_deg,
+                         "lateral_mm": p.lateral_mm, "height_mm": p.height_mm, "peak_force_n": p.peak_force_n,
+                         "duration_s": p.duration_s, "slip_mm": p.slip_mm,
+                         "n_readings": None if tr is None else len(tr.t_s), "plan_end_m": plan_end})
+        return rows
+
+
+def _assert_same(name: str, got: list[dict], want: list[dict]) -> None:
+    assert len(got) == len(want), name
+    for g, w in zip(got, want):
+        where = f"{name}, {w['target']}"
+        for key in EXACT:
+            assert g[key] == w[key], f"{where}: {key} {g[key]!r} != {w[key]!r}"
+        for key in FLOATS:
+            if w[key] is None:
+                assert g[key] is None, f"{where}: {key} {g[key]!r}, recorded None"
+            else:
+                np.testing.assert_allclose(g[key], w[key], rtol=0, atol=1e-6, err_msg=f"{where}: {key}")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=() if k == 0 else pytest.mark.slow)
+                                  for k, n in enumerate(CASES)])
+def test_execute_outcomes_match_the_recorded_ones(name):
+    _assert_same(name, run_outcomes(name), json.loads(FIXTURE.read_text())[name])
+
+
+if __name__ == "__main__":
+    if "--write" not in sys.argv:
+        sys.exit("usage: test_refactor_keeps_outcomes.py --write   (records refactor_outcomes.json again)")
+    FIXTURE.write_text(json.dumps({n: run_outcomes(n) for n in CASES}, indent=1) + "\n")
+    print(f"wrote {FIXTURE}")
