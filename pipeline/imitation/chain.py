@@ -133,12 +133,14 @@ def one_move_per_part(procs: list, merge_gap_s: float = 2.0) -> list:
     """Each part is moved once in an assembly. A later interval whose O+ was already placed is a disturbance of
     a mounted part, not a procedure: the part being inserted onto it jostles or hides it (its track relocks),
     or the hand brushes it; it is dropped. An interval of the same O+ as the procedure just before, within
-    ``merge_gap_s`` once the disturbances between them are dropped, is that procedure going on (seed 301: gear1,
-    "shaft1 jostled", gear1 again): merged. Until session 7 a disturbance of the O⊥ just before was merged too
-    ("the insertion went on"); but a procedure is O+'s own motion (segmentation._trim), and the O⊥'s jostle
-    after O+ has stopped is the tracker re-locking on it (seed 501: shaft2 re-found under gear2 kept gear2's
-    interval open 24 frames past its release); an O+ hidden while it is still moving is covered by the
-    segmentation's motion inferred inside losses."""
+    ``merge_gap_s`` once the disturbances between them are dropped, is that procedure going on (gear1, its shaft
+    jostled as it lands, gear1 again: merged;
+    tests/imitation/test_learn.py::test_same_part_again_after_a_dropped_disturbance_is_one_procedure).
+    A disturbance of the O⊥ just before is not merged into the procedure ("the insertion went on"): a procedure is
+    O+'s own motion (segmentation.algorithm1._trim), and the O⊥'s jostle after O+ has stopped is the tracker
+    re-locking on it (a shaft re-found under the gear that landed on it would keep the gear's interval open 0.8 s
+    past its release; tests/imitation/test_learn.py::test_each_part_moves_once_disturbances_dropped); an O+ hidden while
+    it is still moving is covered by the segmentation's motion inferred inside losses."""
     out: list = []
     for proc in procs:
         if any(p.target == proc.target for p in out):
@@ -220,8 +222,9 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
                 ok = _nearest_valid(valid[:, j], near, int(proc.i_end), s)
                 T_cand = mean_pose(poses[ok, j]) if len(ok) else None
                 # a part placed by an earlier procedure: its consensus pose on the plate (placed_pose), composed
-                # with the plate's pose near the end — also when it is hidden all through this procedure (seed 706:
-                # shaft1 covered by gear1 and the hand from gear1's lift to after its release)
+                # with the plate's pose near the end — also when it is hidden all through this procedure (a shaft
+                # covered by the gear and the hand from the gear's lift to after its release;
+                # tests/imitation/test_learn.py::test_support_placed_earlier_is_read_from_its_consensus_on_the_plate)
                 placed = [int(q.i_end) for q in procs if q.target == name and int(q.i_end) <= int(proc.i_start)]
                 if placed:
                     win = ok if len(ok) else plate  # hidden: the plate's frames near the end
@@ -243,8 +246,8 @@ def refine_references(procs: list, poses: np.ndarray, valid: np.ndarray, labels:
 def resolve_chain(procs: list, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float) -> list:
     """The procedure chain from Algorithm 1's intervals: O⊥ checked in 3-D, then each part moved once (a
     disturbance of the procedure's O⊥ merged into it — which needs the 3-D O⊥: by pixels a gear on a shaft can
-    read as on the baseplate), then O⊥ checked again at the merged ends (seed 301: gear1's first piece ended
-    before it reached shaft1)."""
+    read as on the baseplate), then O⊥ checked again at the merged ends (a gear whose first piece ended in the air,
+    before it reached its shaft: tests/imitation/test_learn.py::test_o_perp_is_checked_again_at_the_merged_end)."""
     bounds = cad_bounds()
     merged = one_move_per_part(refine_references(procs, poses, valid, labels, fps, bounds))
     again = refine_references(merged, poses, valid, labels, fps, bounds)

@@ -75,8 +75,9 @@ def grasp_from_demo(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     thumbs, indexes = np.array(thumbs).reshape(-1, 3), np.array(indexes).reshape(-1, 3)
     aperture = np.linalg.norm(indexes - thumbs, axis=1)
     closed = aperture <= aperture.min(initial=np.inf) + CLOSED_TOL_M
-    # the closed grasp seen in fewer than MIN_FRAMES frames is no evidence of where the hand held the part (demo 501
-    # gear1: a finger line from 2 closed frames failed 2 of 20 execute cases)
+    # the closed grasp seen in fewer than MIN_FRAMES frames is no evidence of where the hand held the part: a finger
+    # line from 2 frames of a hand still closing on a gear missed its grasp in 2 of 20 execute cases
+    # (tests/imitation/test_learn.py::test_grasp_from_a_closed_hand_seen_in_fewer_than_3_frames_falls_back_to_cad)
     if closed.sum() < MIN_FRAMES:
         g = cad_grasp(cad_height_m)
         g.detail.update(frames_with_both_tips=len(thumbs), frames_closed=int(closed.sum()))

@@ -25,9 +25,10 @@ from pipeline.io.atomic import atomic_write_bytes
 
 FIELDS = ("labels", "t", "pixels", "poses", "valid")
 # A carry (a part followed with the fingertips) that gives up without the part, which is next measured back within
-# this of where it was last measured before, carried nothing: the hand left without it (seed 711: after shaft1's
-# release the withdrawing hand was followed as "shaft1" for 2.3 s, 335 px away, and shaft1 was then re-found in its
-# hole, where it had been all along). Metric (camera-frame positions): a tracker re-lock lands within ~1 cm.
+# this of where it was last measured before, carried nothing: the hand left without it (after a shaft's release
+# the withdrawing hand can be followed as that shaft for 2.3 s and 50 cm away, and the shaft then re-found in its
+# hole, where it had been all along). Metric (camera-frame positions): a tracker re-lock lands within ~1 cm
+# (tests/io/test_representation.py::test_a_carry_that_leaves_without_the_part_is_dropped).
 CARRY_RETURN_M = 0.016
 CARRY_REST_FRAMES = 6  # measured frames whose median is "where it was" before / after the carry
 

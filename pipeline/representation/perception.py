@@ -208,7 +208,8 @@ class Perception:
         if margin is not None:
             # a refresh replaces a valid track only with a valid fit: a box of a mostly covered part (a shaft
             # stub under the gear on it, which the zoomed detector finds) re-initialised 10 mm off along its
-            # hidden axis, too little in view to be valid, at a higher score (seed 201, shaft1)
+            # hidden axis, too little in view to be valid, at a higher score
+            # (tests/representation/test_tracker.py::test_a_refresh_replaces_a_valid_track_only_with_a_valid_better_fit)
             better = t.valid and t.quality > before[2] + margin
         else:
             better = first or t.valid or t.quality > before[2]

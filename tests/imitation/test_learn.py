@@ -17,6 +17,7 @@ from pipeline.imitation.chain import (
     mean_pose,
     one_move_per_part,
     refine_references,
+    resolve_chain,
     snap_coaxial,
 )
 from pipeline.imitation.dmp import CartesianDMP
@@ -350,6 +351,29 @@ def test_same_part_again_after_a_dropped_disturbance_is_one_procedure():
                              mk("shaft1", "gear1", 701, 721), mk("gear1", "shaft1", 725, 756),
                              mk("gear1", "shaft1", 900, 950)])  # 4.8 s later: not a continuation, dropped
     assert [(p.target, p.i_start, p.i_end) for p in out] == [("shaft1", 0, 90), ("gear1", 631, 756)]
+
+
+def test_o_perp_is_checked_again_at_the_merged_end():
+    """gear1's first piece ends with the gear held in the air, before it reaches its shaft (no support there: the
+    segmentation's O⊥, the baseplate, stays); hidden in the hand, it is then put onto shaft1. Merged into one
+    procedure, its O⊥ is read again where the merged procedure ends: shaft1."""
+    labels = ["baseplate", "shaft1", "gear1"]
+    n = 200
+    poses = np.repeat(np.eye(4)[None, None], n, axis=0).repeat(3, axis=1)
+    poses[:, 1, :3, 3] = [-0.03, 0.01, 0.002]  # shaft1 in its hole from frame 20 on
+    poses[:20, 1, :3, 3] = [0.10, 0.05, 0.0]
+    poses[:, 2, :3, 3] = [0.12, -0.05, 0.0]  # gear1 on the table …
+    poses[60:, 2, :3, 3] = [0.20, 0.20, 0.10]  # … held 10 cm up, away from the plate, after its first piece …
+    poses[130:, 2, :3, 3] = [-0.03, 0.01, 0.012]  # … and on shaft1 after the second
+    valid = np.ones((n, 3), bool)
+    valid[100:130, 2] = False  # hidden in the hand on its way down
+    procs = [mk("shaft1", "baseplate", 5, 20), mk("gear1", "baseplate", 30, 60), mk("gear1", "baseplate", 100, 130)]
+    merged_once = one_move_per_part(refine_references(procs, poses, valid, labels, FPS))
+    assert [(p.target, p.reference, p.i_end) for p in merged_once] == [("shaft1", "baseplate", 20),
+                                                                       ("gear1", "baseplate", 130)]
+    out = resolve_chain(procs, poses, valid, labels, FPS)
+    assert [(p.target, p.reference, p.i_start, p.i_end) for p in out] == [("shaft1", "baseplate", 5, 20),
+                                                                          ("gear1", "shaft1", 30, 130)]
 
 
 def test_symmetric_parts_tracks_are_unwrapped_about_their_axis():

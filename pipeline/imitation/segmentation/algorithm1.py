@@ -18,7 +18,8 @@ Data flow (one column per part until the sum)::
       └ O⊥ (step 11 or energy + proximity; reference.py)        → Segmentation
 
 Intervals are half-open frame ranges: ``i_end`` is the first frame at rest after the falling edge, which is
-where the goal pose is read; ``t = i / fps``. Energies are in (mass unit) · px² / s².
+where the goal pose is read; ``t = i / fps``. Energies are in (mass unit) · px² / s². (The tests named in the
+comments are in tests/imitation/test_segmentation.py.)
 """
 
 from __future__ import annotations
@@ -59,8 +60,9 @@ def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: boo
     With ``merge``, the chain's assumption is used here too: a part whose procedure is over (a later interval had
     another O+) is placed and does not move again, so it is no O+ candidate; an interval in which only placed
     parts moved is a disturbance (a mounted shaft jostled or re-locked as a gear lands on it), not a procedure:
-    it is left out, and the interval after it may go on the procedure before it (seed 302: gear3, "shaft2
-    jostled", gear3 re-found after 3 s under the hand)."""
+    it is left out, and the interval after it may go on the procedure before it (a gear going onto its shaft, the
+    shaft jostled as it lands, the gear re-found after 3 s under the hand: one procedure;
+    test_a_placed_part_is_no_o_plus_again_and_its_jostle_does_not_split_a_procedure)."""
     out: list[tuple[int, int, int]] = []
     placed: set[int] = set()
     for a, b in ivs:
@@ -98,16 +100,19 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
           fps: float, predicted: np.ndarray | None = None,
           measured: np.ndarray | None = None) -> tuple[int, int, int]:
     """[a, b) cut to O+'s own motion (``trim_to_target``). A procedure is O+'s motion (the ground truth's lift to
-    release); what other parts show at its edges is the tracker, not the assembly. Seed 501: shaft2, hidden
-    under gear2 as it came down, was re-found 6 px off and slid back for 0.7 s after gear2 had stopped; Algorithm
-    1's sum kept the interval open 24 frames past the release.
+    release); what other parts show at its edges is the tracker, not the assembly: a shaft hidden under the gear
+    coming down onto it is re-found ~1 cm off and slides back for 0.7 s after the gear has stopped, and Algorithm
+    1's sum would keep the interval open 0.8 s past the release
+    (test_a_neighbour_sliding_after_o_plus_stopped_does_not_extend_the_procedure).
     Then O+'s own edges: O+ came to rest (energy at its noise floor) within ``settle_radius_px`` of where it rests
     after the procedure, and what its track does after that goes nowhere — the in-hand prediction following the
-    opening hand for 0.4 s after the release (seed 300, shaft1), a tracker re-locking on it — so the procedure
-    ends at that rest; symmetrically at the start (the hand nudging the part before the lift).
+    opening hand for 0.4 s after the release (test_o_plus_track_wandering_after_it_came_to_rest_is_not_motion), a
+    tracker re-locking on it — so the procedure ends at that rest; symmetrically at the start (the hand nudging the
+    part before the lift).
     At the end a stretch where O+ was ``predicted`` (followed with the fingertips while hidden in the hand) counts
-    as a loss: once the hand has let go, the prediction follows the hand, not the part (seed 306: gear1 predicted
-    17 px off its seat, then dragged along by the withdrawing hand until the part was seen again)."""
+    as a loss: once the hand has let go, the prediction follows the hand, not the part (a gear predicted ~3 cm off
+    its seat, then dragged along by the withdrawing hand until the part is seen again;
+    test_prediction_in_the_hand_after_the_release_is_not_the_part)."""
     own = np.flatnonzero(moving[a:b, tgt])
     if not len(own):
         return a, b, tgt
@@ -125,9 +130,10 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     if measured is not None:  # a short gap bridged by interpolation is no measurement either: between the prediction
         hidden |= ~measured[:, tgt]  # leaving with the hand and the part re-found it is a fake motion
     ends = _runs(hidden[a:b])  # at the end, a predicted stretch is a loss too
-    # re-found "where it then rests": within a tracker re-lock's reach of that rest (seed 303: shaft1 re-found
-    # 4.6 px above its seat, the tracker converging onto it over 6 frames; with the settle radius the procedure
-    # lasted until the re-lock had settled, 22 frames past the release)
+    # re-found "where it then rests": within a tracker re-lock's reach of that rest (a shaft re-found 7 mm above its
+    # seat, the tracker converging onto it over 0.2 s; with the settle radius alone the procedure would last until
+    # the re-lock had settled, 0.7 s past the release:
+    # test_o_plus_re_found_a_re_lock_away_from_its_rest_still_ends_inside_the_loss)
     relock = max(r, CONTINUATION_FACTOR * cfg.min_displacement_px)
     # (after the filters' transient: the median and Savitzky–Golay windows straddle the jump from the in-hand
     # prediction, which followed the withdrawing hand, to the part re-found where it was let go)
@@ -139,13 +145,15 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
             and seen_moving < 0.5 * cfg.t_hat_s * fps):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
-        # let go and withdrawn, hand_clearance_s after the release (seed 300: shaft2 lost going into its hole,
-        # re-found 13 frames after the release; seed 302: gear3 hidden for 3 s, re-found 12 frames after)
+        # let go and withdrawn, hand_clearance_s after the release (a shaft lost going into its hole, or a gear
+        # hidden for the last 3 s onto its shaft, is re-found 0.4-0.45 s after the release;
+        # test_o_plus_lost_while_arriving_ends_inside_the_loss)
         l0, l1 = a + ends[-1][0], a + ends[-1][1]
         clear = l1 - _clearance_frames(cfg, fps)
-        # followed in the hand, or hidden from the procedure's start (seed 904: gear1 hidden for its whole 5.2 s
-        # transport, re-found 2 px from its seat and re-locked onto it over 6 frames, which counted as motion and
-        # ended the procedure 20 frames late): no kinematic estimate
+        # followed in the hand, or hidden from the procedure's start (a gear hidden for its whole 5.2 s transport,
+        # re-found 3 mm from its seat and re-locked onto it over 0.2 s, which would count as motion and end the
+        # procedure 0.7 s late: test_a_part_hidden_for_its_whole_transport_ends_before_its_re_lock): no kinematic
+        # estimate
         if l0 == a or (predicted is not None and predicted[l0:l1, tgt].any()):
             b = max(l0, clear)
             # the prediction follows the fingertips: once it leaves the place where the part is re-found the hand has
@@ -160,8 +168,9 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
             b = max(l0 + _onset_frames(float(np.linalg.norm(pos[l1] - pos[l0 - 1])), speed[l0 - 1], fps, l1 - l0),
                     clear)
     else:
-        # … after the last frame it was farther than that: a pause on the way is no arrival (seed 909: gear0 held
-        # 0.5 s 10 px above its seat before the last descent; the procedure ended at that pause, 55 frames early)
+        # … after the last frame it was farther than that: a pause on the way is no arrival (a gear held 0.5 s 1.6 cm
+        # above its seat before the last descent would end its procedure at that pause, 1.8 s early:
+        # test_a_pause_on_the_way_is_not_the_arrival)
         rest = known & (e <= f.noise_floor[tgt]) & (off_end <= relock)
         away = np.flatnonzero(off_end[mid:b] > relock)  # (NaN, unseen: no evidence either way)
         lo = mid + (int(away[-1]) + 1 if len(away) else 0)

@@ -16,12 +16,17 @@ from typing import Literal
 import numpy as np
 
 REFERENCE_RULES = ("energy", "energy+proximity")
-# A part re-found after a loss this many × min_displacement_px from where it was lost moved while hidden (a
-# transport: seed 311, gear2 re-found 178 px away); closer, it may be the tracker's re-initialisation bias (~6 px)
+# (the tests named in the comments below are in tests/imitation/test_segmentation.py)
+# A part re-found after a loss this many × min_displacement_px (2.4 cm) from where it was lost moved while hidden:
+# the hand carried it under cover (a gear lifted and carried to its shaft is re-found ~28 cm away); closer, it may
+# be the tracker's re-initialisation bias (~1 cm)
+# (test_part_hidden_for_most_of_its_motion_still_makes_its_procedure,
+# test_a_part_moved_only_while_hidden_makes_its_procedure_end_there)
 HIDDEN_MOVE_FACTOR = 3.0
 # A motion shorter than t̂ right after a kept motion of the same part continues it if it moves the part this many ×
-# min_displacement_px: more than a hand bump (4 px) or a tracker re-lock (~6 px); seed 309: shaft1's push into
-# its hole read 13 px (the tracker held the covered shaft 4 px short of its seat)
+# min_displacement_px (1.6 cm): more than a hand bump (~6 mm) or a tracker re-lock (~1 cm); a shaft pushed the last
+# 2 cm into its hole after a pause above it reads ~2 cm, the tracker holding the covered shaft short of its seat
+# (test_a_short_far_motion_soon_after_the_parts_own_motion_continues_its_procedure)
 CONTINUATION_FACTOR = 2.0
 ENERGY_FORMS = ("kinetic", "power")
 
@@ -41,9 +46,10 @@ class KineticEnergyConfig:
     max_gap_s: float = 0.2  # invalid gaps up to this are interpolated; longer ones are losses (zero energy)
     noise_factor: float = 8.0  # noise floor = noise_factor × mean energy of pure tracker noise
     # floor never below this × the typical peak energy (noise-free input): the median over the parts that moved of
-    # each part's peak, not the overall peak — one tracker glitch (seed 703: gear3 jumped 100 px in a frame, peak
-    # 5e6 against ~1e5 for every real motion) would otherwise raise every part's floor 50× and cut the slow
-    # approach and insertion out of every procedure (all six procedures of 703 ended early, mIoU 0.60)
+    # each part's peak, not the overall peak — one tracker glitch (a resting part's track jumping ~16 cm for a frame
+    # or two: a peak 50× that of any real motion) would otherwise raise every part's floor 50× and cut the slow
+    # approach and insertion out of every procedure
+    # (test_one_tracker_glitch_does_not_raise_every_parts_noise_floor)
     min_floor_fraction: float = 1e-4
     min_pause_s: float = 0.1  # idle gaps shorter than this are bridged; a rest >= 0.3 s stays a separation
     # Distances are metric: what a part does on the table. Algorithm 1 runs on the pixel tracks, so each distance is
@@ -60,16 +66,21 @@ class KineticEnergyConfig:
     settle_radius_m: float = 0.0063  # O+ at rest this close to its end (start) position has arrived (_trim); 0: off
     lift_away_m: float = 0.05  # a run that carried its part this far and back is a motion (a lift and a put-down)
     # longest loss still counted as motion, inside a motion run or as a whole hidden move (_motion_mask): longer
-    # than a transport with the hand covering the part before the lift and after the release (seed 711: gear1 lost
-    # for 5.2 s from the grasp to its seat; 4 s missed its procedure), shorter than a part sitting hidden (seed
-    # 408: shaft1 23 s in its hole under the hand); the fingertip carry gives up after 6 s too (carry.py)
+    # than a transport with the hand covering the part from before the lift to after the release (a gear hidden
+    # 5.2 s from the grasp to its seat: test_a_part_hidden_for_its_whole_transport_still_makes_its_procedure),
+    # shorter than a part sitting hidden (a shaft covered in its hole for 23 s while parts go onto it:
+    # test_a_loss_inside_a_motion_counts_as_motion_only_as_long_as_a_procedure_lasts);
+    # the fingertip carry gives up after 6 s too (carry.py)
     max_hidden_motion_s: float = 6.0
     # a far motion shorter than t̂ this soon after a kept motion of the same part continues it (_motion_mask)
     continuation_gap_s: float = 2.0
-    hand_clearance_s: float = 0.4  # release → the part seen again as the hand withdraws (_trim; dev demos 300, 302)
+    # release → the part seen again as the hand withdraws: 0.4-0.45 s in the simulated demos (_trim;
+    # test_o_plus_re_found_a_re_lock_away_from_its_rest_still_ends_inside_the_loss)
+    hand_clearance_s: float = 0.4
     # the part covered by the reaching hand → its lift: the fingers close on it first (the simulated demonstrator
-    # closes in 0.3 s; a person's grasp takes 0.2-0.5 s). Seed 909: gear3 and gear1, hidden as the hand arrived,
-    # each began its procedure 12 frames before its lift, at the loss (_grasp_frames)
+    # closes in 0.3 s; a person's grasp takes 0.2-0.5 s). Without it, a part hidden as the hand arrives begins its
+    # procedure at the loss, 0.4 s before its lift (_grasp_frames;
+    # test_motion_that_begins_while_the_part_is_hidden_starts_in_the_loss)
     hand_grasp_s: float = 0.3
     # fingers opening to let go of a part take at least this long (the quickest person of pipeline/sim/people.py)
     hand_release_s: float = 0.15

@@ -5,7 +5,8 @@ a resting part jitters when the hand covers it or is bumped. Per part, this modu
 are real motions (seen for >= t̂ and displacing the part), rejects bumps and occlusion jitter, and infers the motion
 inside losses: a motion seen from a loss's end began inside it, and a part re-found at rest far from where it was
 lost moved while hidden (:func:`_hidden_moves`). The hand's timing (its grasp closing, its release and withdrawal)
-bounds when a hidden motion can have begun and ended.
+bounds when a hidden motion can have begun and ended. (The tests named in the comments are in
+tests/imitation/test_segmentation.py.)
 """
 
 from __future__ import annotations
@@ -82,14 +83,15 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
     no procedure is shorter) and displaces the part by >= min_displacement_px. A hand bumping a resting part
     (short) and apparent motion of a part occluded by the hand (long but the part ends where it was) fail the
     test, so they never become a procedure nor add to an O+ / O⊥ energy.
-    A kept run that begins as the part re-appears from a loss (the hand closing on it hides it at the lift: seed
-    501, gear1 re-found 0.33 s after its lift, already at 90 px/s) started inside the loss: the run is extended
+    A kept run that begins as the part re-appears from a loss (the hand closing on it hides it at the lift: a gear
+    re-found 0.33 s after its lift, already moving at 14 cm/s) started inside the loss: the run is extended
     back by τ = 2 d / v (:func:`_onset_frames`) with the energy ramping up as (k/τ)², and symmetrically a run that
     ends as the part is lost while still moving and re-appears at rest elsewhere (``infer_in_losses``).
     A part seen at rest, lost, and re-found at rest far from there (HIDDEN_MOVE_FACTOR) moved while hidden with no
-    motion seen at all (seed 408: shaft1 paused above its hole, was pushed in under the hand and re-found seated
-    18 px lower): the loss up to the hand's clearance before it is seen again is a motion run of its own, at the
-    energy of the slowest motion that covers that distance in that time (:func:`_hidden_moves`).
+    motion seen at all (a shaft paused above its hole, pushed in under the hand and re-found seated 3 cm lower:
+    test_a_part_moved_only_while_hidden_makes_its_procedure_end_there): the loss up to the hand's clearance before
+    it is seen again is a motion run of its own, at the energy of the slowest motion that covers that distance in
+    that time (:func:`_hidden_moves`).
     """
     above = f.known[:, j] & (f.energy[:, j] > f.noise_floor[j])
     above = _bridge(above, int(round(cfg.min_pause_s * fps)), also=~f.known[:, j])  # a loss does not end a run
@@ -120,8 +122,9 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
                     # re-found at rest far from where it was lost: the hand moved it while hiding it, and let go
                     # no later than hand_clearance_s before it is seen again (the bound _trim uses too). τ = 2d/v
                     # alone rests on the speed in the last frame before the loss, an SG derivative at a loss's
-                    # edge (seed 806: shaft1 pushed into its hole under the hand, hidden 3.5 s; 1 px more at the
-                    # edge gave τ = 12 instead of 89 frames, and its procedure ended 76 frames early)
+                    # edge: for a shaft pushed into its hole under the hand and hidden 3.5 s, 1.6 mm more at the
+                    # edge gives τ = 0.4 s instead of 3 s, and its procedure would end 2.5 s early
+                    # (test_a_part_lost_mid_motion_and_re_found_far_away_at_rest_moved_until_the_hands_clearance)
                     k_out = max(k_out, l1 - _clearance_frames(cfg, fps) - b)
                 p_end, hidden_s = rest, hidden_s + k_out / fps
         disp = np.linalg.norm(p_end - p_start)
@@ -134,17 +137,21 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         if not moved and seen.any() and np.isfinite(p_start).all():
             away = np.linalg.norm(pos[a:b][seen] - p_start, axis=1).max()
             moved = bool(away >= cfg.lift_away_m * cfg.px_per_m)
-        # a loss inside the run is no evidence of motion; one the part left displaced is (seed 311: gear2 hidden
-        # by the hand from its lift to above shaft2, seen for 0.2 s before the pause there: a 0.2 s run, kept)
+        # a loss inside the run is no evidence of motion; one the part left displaced is (a gear hidden by the hand
+        # from its lift to above its shaft, seen moving for 0.2-0.3 s there: a run shorter than t̂, kept;
+        # test_part_hidden_for_most_of_its_motion_still_makes_its_procedure)
         seen_s = f.known[a:b, j].sum() / fps + hidden_s
         ok = seen_s >= cfg.t_hat_s and moved
         # shorter than t̂ but far (CONTINUATION_FACTOR) soon after a motion of the same part: the same procedure going
-        # on after a pause — t̂ bounds procedures, not their pieces (seed 309: shaft1 paused 1.5 s above its hole,
-        # then pushed in 18 px in 0.5 s, mostly under the hand; seen moving 0.37 s). Far from where that motion
-        # left it, not only from where this run began: a slow push under the hand is seen as steps, a held track
-        # and a jump (seed 909: shaft2 pushed 11 px into its hole in four runs of 3-9 px), and a run lost while
-        # moving leaves the part where it is re-found (seed 909: gear1 seen lowered 9 px onto shaft1, then
-        # hidden by the hand, re-found 9 px lower still)
+        # on after a pause — t̂ bounds procedures, not their pieces (a shaft paused 1.5 s above its hole, then
+        # pushed in 2-3 cm in 0.5 s, mostly under the hand, seen moving 0.37 s:
+        # test_a_short_far_motion_soon_after_the_parts_own_motion_continues_its_procedure). Far from where that
+        # motion left it, not only from where this run began: a slow push under the hand is seen as steps, a held
+        # track and a jump (a shaft pushed 1.7 cm into its hole in four runs of 5-14 mm:
+        # test_a_push_seen_as_short_steps_continues_the_procedure_as_a_whole), and a run lost while moving leaves
+        # the part where it is re-found (a gear seen lowered 1.4 cm onto its shaft, then hidden by the hand and
+        # re-found 1.4 cm lower still:
+        # test_a_short_motion_lost_while_moving_continues_the_procedure_to_where_the_part_is_re_found)
         if not ok and last_end is not None and a - last_end <= cfg.continuation_gap_s * fps:
             far = CONTINUATION_FACTOR * cfg.min_displacement_px
             ok = bool(disp >= far or np.linalg.norm(p_left - last_left) >= far)
@@ -155,10 +162,11 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
             continue
         # a loss inside the run (bridged above): the part went on moving while hidden, at an unknown speed. Its
         # energy there is unknown, not zero: the floor keeps W̄ > 0, so the run stays one interval. With zeros,
-        # the frame the part is re-found in (seed 302: gear3 hidden by the hand for 3 s onto shaft2) was a 1-frame
-        # interval, and Algorithm 1 raised Ŵ until the slow insertions of every procedure were cut off.
+        # the frame the part is re-found in (a gear hidden by the hand for the last 3 s of its way onto its shaft)
+        # is a 1-frame interval, and Algorithm 1 raises Ŵ until the slow insertions of every procedure are cut off
+        # (test_a_loss_inside_a_motion_counts_as_motion_only_as_long_as_a_procedure_lasts pins both branches).
         for p, q in _runs(~known[a:b]):  # … but a part hidden for longer than a procedure lasts is not moving
-            if q - p <= cfg.max_hidden_motion_s * fps:  # all that time (seed 408: shaft1 hidden for 23 s in its hole)
+            if q - p <= cfg.max_hidden_motion_s * fps:  # all that time (a shaft covered for 23 s in its hole)
                 fill[a + p : a + q] = f.noise_floor[j]
         fill[a - k_in : a] = f.energy[a, j] * (np.arange(1, k_in + 1) / (k_in + 1)) ** 2  # the onset ramp
         keep[a - k_in : a] = True
@@ -177,12 +185,14 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
     it), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from where it was lost — farther than the
     tracker's re-initialisation bias. The motion starts ``hand_grasp_s`` after it is lost (the hand closed on it or
     pushed it) and ends ``hand_clearance_s`` before it is seen again (the hand let go, then withdrew; a loss too
-    short for both holds no move: seed 903, a re-initialisation elsewhere), at the constant speed that covers the
+    short for both holds no move: the tracker re-initialised a covered part 27 cm off for a moment,
+    test_a_loss_too_short_for_the_hand_to_move_the_part_holds_no_hidden_move), at the constant speed that covers the
     distance in that time (for the "power" form, no speed is known: the noise floor). A loss longer than
     ``max_hidden_motion_s`` is no evidence of when the part moved: skipped.
     Glimpses — the part seen for less than t̂ between two losses — are part of the loss: no rest is read from
-    them (seed 703: gear0 lowered 22 px onto its seat under the hand, seen for 8 and 3 frames on the way down,
-    so no single loss moved it 15 px, and its procedure ended 67 frames early)."""
+    them (a gear lowered 3.5 cm onto its seat under the hand and glimpsed for 0.27 s and 0.1 s on the way down: no
+    single loss moved it 2.4 cm, and its procedure would end 2.2 s early;
+    test_glimpses_of_a_part_moved_under_the_hand_do_not_split_its_hidden_motion)."""
     known, pos, s = f.known[:, j], f.position[:, j], int(round(cfg.settle_s * fps))
     clear = _clearance_frames(cfg, fps)
     lost = ~known

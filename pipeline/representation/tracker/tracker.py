@@ -180,8 +180,8 @@ class PartTracker:
             return 1.0
         if len(dc.w) == 0:
             return 0.0
-        # ... and shows the part's own colour there (another part lying where the turned peg would be matched
-        # the depth in one execution layout, seed 1000)
+        # ... and shows the part's own colour there: another part lying where the turned peg would be matches the
+        # depth too (seen in one execution layout; no test pins it)
         colour = colour_fit(frame, np.eye(4), dc.P, self.chroma, occlusion_margin=np.inf)
         return len(dc.w) / dc.n_visible * (1.0 if colour is None else colour)
 
@@ -245,7 +245,9 @@ class PartTracker:
         if not jump and cfg.occluded_min_visible <= vis < cfg.min_visible and q_held >= cfg.occluded_valid_quality:
             # mostly hidden, but what is in view of the held pose confirms it (a shaft under the gear put on it,
             # a gear behind the demonstrator's wrist): the part is still there. Hold the pose (too few points to
-            # refine it safely), report it valid, learn no colours. Seed 201: 247 of 503 missed frames were such.
+            # refine it safely), report it valid, learn no colours. Half of a demo's frames missed by the tracker
+            # can be such (tests/representation/test_tracker.py::
+            # test_a_mostly_covered_part_stays_valid_only_while_its_visible_rest_confirms_it).
             self.visible, self.valid, self.quality, self.T_prev = vis, True, q_held, None
             self.R_last_valid = self.T[:3, :3].copy()
             self.hidden_frames = self.lost_frames = 0
@@ -262,7 +264,8 @@ class PartTracker:
         self._finish(frame, T, learn=True, ev=ev)
         # the constant-velocity prediction only from fits that constrain every direction: a mostly covered part
         # (a mounted shaft with the fingers on its top and its foot in the hole: its axial position unseen) slid
-        # 2-3 mm per frame along the axis, each frame extrapolating the last one's slip (seed 202, shaft2: 21 mm)
+        # 2-3 mm per frame along the axis, each frame extrapolating the last one's slip, 2 cm within a second
+        # (tests/representation/test_tracker.py::test_the_motion_model_extrapolates_only_well_seen_fits)
         well_seen = self.visible >= self.cfg.velocity_min_visible
         self.T_prev = T_before if (was_valid and self.valid and well_seen) else None
         self.lost_frames = self.lost_frames + 1 if self.quality < self.cfg.lost_quality else 0
