@@ -39,6 +39,7 @@ BENCH_HELP = {
     "pipeline": "record → learn → execute timed stage by stage",
     "safety": "the force watch: obstacles in each phase of execution, stops and peaks",
     "people": "learn over a population of persons and cameras: segmentation, chain, execution",
+    "speed": "each stage of the main job timed against the time it is about, with a profile of each",
 }
 BENCHES = tuple(BENCH_HELP)
 

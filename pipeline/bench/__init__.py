@@ -21,7 +21,8 @@ from pipeline.report import table
 IMPLEMENTED = {"dmp": "pipeline.bench.dmp", "segmentation": "pipeline.bench.segmentation",
                "tracker": "pipeline.bench.tracker", "detector": "pipeline.bench.detector",
                "execute": "pipeline.bench.execute", "pipeline": "pipeline.bench.pipeline",
-               "safety": "pipeline.bench.safety", "people": "pipeline.bench.people"}
+               "safety": "pipeline.bench.safety", "people": "pipeline.bench.people",
+               "speed": "pipeline.bench.speed"}
 PENDING: dict[str, str] = {}
 
 

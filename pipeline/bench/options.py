@@ -68,6 +68,10 @@ OPTIONS: dict[str, tuple[BenchOption, ...]] = {
     "pipeline": (
         BenchOption("cases", "PIPELINE_BENCH_CASES", int, 2, "general layouts the learned skill is executed on"),
     ),
+    "speed": (
+        BenchOption("cases", "SPEED_BENCH_CASES", int, 3, "closed-loop general layouts executed"),
+        BenchOption("top", "SPEED_BENCH_TOP", int, 20, "functions kept from each stage's profile"),
+    ),
     "tracker": (
         BenchOption("boxes", "TRACKER_BENCH_BOXES", str, "detector",
                     "where the tracker's boxes come from: the trained detector, or the simulator's masks (gt, an "

@@ -1,0 +1,93 @@
+"""Speed benchmark (``speed``): each stage of the main job against the time it is about, with a profile.
+
+    $ python cli.py bench speed --json docs/bench/speed.json
+    $ python cli.py bench speed --cases 1 --top 15 --json runs/bench/speed_small.json
+
+One default demonstration (seed 451 + seed, never used while developing) is recorded, replayed, learned and
+executed closed loop on ``--cases`` general layouts (seeds 5100 + 10 seed + k). Per stage: ``wall_s``;
+``content_s``, the time the stage is about — the demonstration's length for record, replay and learn, the
+simulated time of the execution (each procedure's duration plus the one-second settle after it); ``ratio`` =
+wall / content (1 is real time); replay's frames per second; and the ``--top`` functions by cumulative time of a
+cProfile of the stage. The profiler's own overhead is inside ``wall_s``, so the ratios are upper bounds. Run it
+alone: another job beside it slows every figure.
+"""
+
+from __future__ import annotations
+
+import cProfile
+import pstats
+import time
+from pathlib import Path
+
+from pipeline.bench.options import value
+from pipeline.product import ROOT
+
+OUT = ROOT / "runs" / "bench_cache" / "speed"
+SETTLE_S = 1.0  # batch.run_case settles every attempted procedure for this long before scoring it
+STAGES = ("record", "replay", "learn", "execute")
+
+
+def _top(prof: cProfile.Profile, n: int) -> list[dict]:
+    """The n functions with the largest cumulative time, outside the profiler and the stage's own entry."""
+    st = pstats.Stats(prof)
+    rows = []
+    for (file, line, func), (_cc, nc, tt, ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+        where = f"{Path(file).name}:{line}" if line else file
+        rows.append({"function": f"{func} ({where})", "calls": int(nc), "cumulative_s": round(ct, 3),
+                     "own_s": round(tt, 3)})
+    rows.sort(key=lambda r: -r["cumulative_s"])
+    return rows[:n]
+
+
+def _profiled(fn, top: int):
+    prof = cProfile.Profile()
+    t = time.perf_counter()
+    prof.enable()
+    try:
+        out = fn()
+    finally:
+        prof.disable()
+    return out, time.perf_counter() - t, _top(prof, top)
+
+
+def run(seed: int = 0) -> dict:
+    from pipeline.imitation.learn import learn
+    from pipeline.representation.replay import replay
+    from pipeline.reproduction.batch import run_execute
+    from pipeline.sim.record import RecordConfig, record
+
+    n_cases, top = max(1, value("speed", "cases")), max(1, value("speed", "top"))
+    stages: dict[str, dict] = {}
+    summary, wall, prof = _profiled(lambda: record(OUT / "demo", RecordConfig(seed=451 + seed), force=True,
+                                                   progress=False), top)
+    demo_s = float(summary["duration_s"])
+    stages["record"] = {"wall_s": wall, "content_s": demo_s, "frames": int(summary["frames"]), "top": prof}
+    rep, wall, prof = _profiled(lambda: replay(OUT / "demo", OUT / "repr", force=True, progress=False), top)
+    stages["replay"] = {"wall_s": wall, "content_s": demo_s, "fps": float(rep["fps"]), "top": prof}
+    _, wall, prof = _profiled(lambda: learn(OUT / "demo", OUT / "skill", force=True,
+                                            repr_path=OUT / "repr" / "representation.npz", progress=False), top)
+    stages["learn"] = {"wall_s": wall, "content_s": demo_s, "top": prof}
+    report, wall, prof = _profiled(lambda: run_execute(OUT / "skill", OUT / "exec", cases=n_cases,
+                                                       seed=5100 + 10 * seed, scenario="general", force=True), top)
+    attempted = [p for c in report.cases for p in c.procedures if p.duration_s > 0]
+    sim_s = sum(p.duration_s for p in attempted) + SETTLE_S * len(attempted)
+    stages["execute"] = {"wall_s": wall, "content_s": sim_s, "cases": n_cases,
+                         "wall_s_per_case": [round(c.wall_s, 2) for c in report.cases],
+                         "success_rate": report.success_rate, "top": prof}
+    for s in stages.values():
+        s["ratio"] = s["wall_s"] / s["content_s"] if s["content_s"] > 0 else None
+    return {"demo_seed": 451 + seed, "demo_seconds": demo_s, "stages": stages,
+            "total_wall_s": sum(s["wall_s"] for s in stages.values())}
+
+
+def rows(result: dict) -> tuple[list[str], list[list]]:
+    out = []
+    for name in STAGES:
+        s = result["stages"][name]
+        note = {"record": f"{s.get('frames', '')} frames", "replay": f"{s.get('fps', 0):.1f} frames/s, all parts",
+                "learn": "", "execute": f"{s.get('cases')} cases, success {s.get('success_rate', 0):.1%}"}[name]
+        below = [t for t in s["top"] if t["cumulative_s"] < 0.9 * s["wall_s"]]  # under the stage's entry calls
+        slowest = f"{below[0]['function']} {below[0]['cumulative_s']:.0f} s" if below else ""
+        out.append([name, f"{s['wall_s']:.1f}", f"{s['content_s']:.1f}",
+                    f"{s['ratio']:.2f}" if s["ratio"] is not None else "-", note, slowest[:70]])
+    return ["stage", "wall s", "content s", "wall/content", "note", "top function below the stage"], out

@@ -1,0 +1,30 @@
+"""bench speed's profile of a stage and its table (the full bench runs the main job: `bench speed`, not a test)."""
+
+import time
+
+from pipeline.bench.speed import STAGES, _profiled, rows
+
+
+def _slow_part():
+    time.sleep(0.05)
+    return sum(i * i for i in range(20000))
+
+
+def test_profile_names_the_function_that_took_the_time():
+    out, wall, top = _profiled(lambda: [_slow_part() for _ in range(3)], top=10)
+    assert len(out) == 3 and wall >= 0.15
+    names = [t["function"] for t in top]
+    assert any(n.startswith("_slow_part (test_bench_speed.py:") for n in names)
+    slow = next(t for t in top if t["function"].startswith("_slow_part"))
+    assert slow["calls"] == 3 and slow["cumulative_s"] >= 0.15
+    assert [t["cumulative_s"] for t in top] == sorted((t["cumulative_s"] for t in top), reverse=True)
+
+
+def test_table_gives_each_stage_its_ratio_and_the_heaviest_function_below_it():
+    top = [{"function": "run (x.py:1)", "calls": 1, "cumulative_s": 99.0, "own_s": 0.0},
+           {"function": "render (camera.py:9)", "calls": 900, "cumulative_s": 60.0, "own_s": 55.0}]
+    stages = {s: {"wall_s": 100.0, "content_s": 50.0, "ratio": 2.0, "top": top, "frames": 1500, "fps": 20.0,
+                  "cases": 3, "success_rate": 1.0} for s in STAGES}
+    headers, table = rows({"stages": stages})
+    assert [r[0] for r in table] == list(STAGES) and all(r[3] == "2.00" for r in table)
+    assert all(r[-1].startswith("render (camera.py:9) 60 s") for r in table)
