@@ -7,8 +7,10 @@
     >>> plot_force_trace(mon.trace, "runs/x/exec/case0_gear1_force.png", threshold_n=10.0)
 
 The monitored quantity is the paper's: the change of the external force on the end effector relative to
-its value after the grasp (``rebase``), ‖f(t) − f_ref‖ in newtons. The watch is a control hook of the
-robot: it reads the sensor at the end of **every** control period, whatever is stepping the world (an arm
+its value after the grasp (``rebase``), ‖f(t) − f_ref‖ in newtons, f being the robot's own wrist reading
+(``robot.wrist_force()``: the simulated UR5's contact sum here, a real arm's sensor behind the same call). The
+watch is a control hook of the robot: it reads the sensor at the end of **every** control period, whatever is
+stepping the world (an arm
 motion, the fingers opening or closing, an observation's hold, the settling between procedures), so no
 interval goes unwatched; the trace records every reading with the phase and whether the watch was armed.
 
@@ -31,34 +33,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
 COLLISION_THRESHOLD_N = 10.0
 HARD_LIMIT_N = 15.0
 
 
 def external_force(robot) -> np.ndarray:
-    """The force (3,) of :meth:`UR5Robot.ft_reading` (sensor frame, payload tared), computed faster.
-
-    Same contacts and the same sign rules as the robot's ``ft_source="contacts"`` reading (the
-    unfiltered contact query, whose friction directions are consistent), but vectorised and without
-    the torque: ft_reading spends ~1 ms per call in per-contact ``np.cross``, which at the control
-    rate was a third of the execution time. Equality with ft_reading is a test."""
-    links = set(robot.gripper_links)
-    body, client = robot.body, robot.client
-    f = np.zeros(3)
-    if any(c[3] in links for c in p.getContactPoints(bodyA=body, physicsClientId=client)):
-        rows = [(1.0 if c[1] == body else -1.0, *c[7], c[9], c[10], *c[11], c[12], *c[13])
-                for c in p.getContactPoints(physicsClientId=client)
-                if (c[1] == body and c[3] in links) or (c[2] == body and c[4] in links)]
-        if rows:
-            a = np.asarray(rows)
-            f = (a[:, :1] * (a[:, 4:5] * a[:, 1:4] + a[:, 5:6] * a[:, 6:9] + a[:, 9:10] * a[:, 10:13])).sum(axis=0)
-    R = robot.link_T_world(robot.ft_joint)[:3, :3]
-    payload = getattr(robot, "_payload", None)  # the tare of UR5Robot.tare (a weight turning with the gripper)
-    if payload is not None:
-        f = f - payload[0]
-    return R.T @ f
+    """The wrist force (3,) N in the sensor frame, payload tared: the robot's own reading,
+    :meth:`UR5Robot.wrist_force <pipeline.sim.robot.UR5Robot.wrist_force>` (kept for callers of this name)."""
+    return robot.wrist_force()
 
 
 @dataclass
@@ -169,7 +152,7 @@ class ForceMonitor:
     def _on_period(self) -> None:
         q = self.robot.joint_positions()
         self._q_before, self._q_now = (q if self._q_now is None else self._q_now), q
-        f = external_force(self.robot)
+        f = self.robot.wrist_force()
         d = float(np.linalg.norm(f - self.f_ref))
         self.last_force_n, self.last_delta_n = f, d
         t = float(self.clock())
@@ -236,7 +219,7 @@ class ForceMonitor:
             self._stop(self.last_delta_n, self._first_over, self.phase)
             return False
         self.robot.tare()
-        self.f_ref = external_force(self.robot)
+        self.f_ref = self.robot.wrist_force()
         self.last_delta_n, self.last_force_n = 0.0, self.f_ref
         self._over = 0
         return True

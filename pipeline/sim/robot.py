@@ -8,6 +8,7 @@
     >>> robot.move_joints(q, duration_s=1.0)
     >>> robot.close(force_limit_n=20.0)         # True if something is between the pads
     >>> force_n, torque_nm = robot.ft_reading()  # sensor (flange) frame
+    >>> force_n = robot.wrist_force()            # the same force, fast (what the force watch polls)
 
 Frames: ``base`` is the UR DH base frame (z up, at the bottom of the base; the arm at q = 0
 points along -x), ``flange`` is DH frame 6 (also the F/T sensor frame), ``tcp`` lies between
@@ -457,6 +458,33 @@ class UR5Robot:
             f_pay = R.T @ f_world
             f, t = f - f_pay, t - np.cross(lever, f_pay) - t_off
         return f, t
+
+    def wrist_force(self) -> np.ndarray:
+        """The wrist sensor's force (3,) N in the sensor frame, payload tared: :meth:`ft_reading`'s force, fast.
+
+        This is the reading a force watch polls every control period (``pipeline.reproduction.safety``); a real
+        UR5 backend gives its own sensor's force here. With ``ft_source="contacts"`` it is the same contacts and
+        sign rules as :meth:`_external_wrench_contacts` (the unfiltered contact query, whose friction directions
+        are consistent), vectorised and without the torque: the per-contact ``np.cross`` there costs ~1 ms a call,
+        a third of an execution's time at the control rate. Equal to ft_reading's force within 1e-9 N
+        (tests/reproduction/test_executor.py::test_obstacle_on_the_planned_path_triggers_the_10N_reaction)."""
+        if self.cfg.ft_source != "contacts":
+            return self.ft_reading()[0]
+        links = set(self.gripper_links)
+        body, client = self.body, self.client
+        f = np.zeros(3)
+        if any(c[3] in links for c in p.getContactPoints(bodyA=body, physicsClientId=client)):
+            rows = [(1.0 if c[1] == body else -1.0, *c[7], c[9], c[10], *c[11], c[12], *c[13])
+                    for c in p.getContactPoints(physicsClientId=client)
+                    if (c[1] == body and c[3] in links) or (c[2] == body and c[4] in links)]
+            if rows:
+                a = np.asarray(rows)
+                fn, f1, f2 = a[:, 4:5] * a[:, 1:4], a[:, 5:6] * a[:, 6:9], a[:, 9:10] * a[:, 10:13]
+                f = (a[:, :1] * (fn + f1 + f2)).sum(axis=0)
+        R = self.link_T_world(self.ft_joint)[:3, :3]
+        if self._payload is not None:  # the tare (a weight turning with the gripper)
+            f = f - self._payload[0]
+        return R.T @ f
 
     def tare(self) -> None:
         """Zero the sensor on the present load, modelled as a weight that turns with the gripper.

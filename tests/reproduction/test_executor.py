@@ -11,7 +11,6 @@ from gt_helpers import GroundTruthObserver, synthetic_skill
 
 from pipeline import geometry as G
 from pipeline.reproduction.executor import ExecConfig, Executor, ProcedureOutcome
-from pipeline.reproduction.safety import external_force
 from pipeline.reproduction.scenarios import allow_sleep
 from pipeline.scoring import score_procedure
 from pipeline.sim.camera import CameraConfig
@@ -158,8 +157,8 @@ def test_obstacle_on_the_planned_path_triggers_the_10N_reaction(cell):
     assert ex.monitor.trace.peak() > 10.0
     assert "opened gripper" in out.reaction
     assert cell.robot.finger_gap_m() > 0.05  # the gripper opened
-    f_fast = external_force(cell.robot)
-    np.testing.assert_allclose(f_fast, cell.robot.ft_reading()[0], atol=1e-9)  # the fast reading is the robot's
+    f_fast = cell.robot.wrist_force()  # what the watch reads: ft_reading's force, fast
+    np.testing.assert_allclose(f_fast, cell.robot.ft_reading()[0], atol=1e-9)
 
 
 def _onto_assembled(target: str, reference: str, done: list[str], yaw: float, **observer) -> tuple:

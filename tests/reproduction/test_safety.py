@@ -56,11 +56,8 @@ def test_the_debounce_never_holds_a_reaction_past_15N():
     try:
         mon = ForceMonitor(c.robot, clock=lambda: c.t_s)
         seq = iter([0.0, 11.0, 12.0, 0.0, 11.0, 12.0, 13.0, 16.0])
-        import pipeline.reproduction.safety as S
-
-        real = S.external_force
-        try:
-            S.external_force = lambda robot: np.array([next(seq, 0.0), 0.0, 0.0])
+        try:  # the robot's wrist reading, scripted (the watch reads nothing else)
+            c.robot.wrist_force = lambda: np.array([next(seq, 0.0), 0.0, 0.0])
             c.robot.step_control(4)
             assert not mon.hit  # 11, 12 then 0: an impulse, not a contact
             c.robot.step_control(3)
@@ -79,7 +76,7 @@ def test_the_debounce_never_holds_a_reaction_past_15N():
             assert not mon.hit
             assert not mon.rebase("transport") and mon.hit  # a tare would hide 12 N of contact
         finally:
-            S.external_force = real
+            del c.robot.wrist_force
     finally:
         c.close()
 
