@@ -215,7 +215,9 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
     with atomic_dir(out, force=force) as tmp:
         skill.save(tmp / "skill.json")
         (tmp / "plots").mkdir()
-        plot_energy(seg, tmp / "plots" / "kinetic_energy.png")
+        # labelled with the chain skill.json holds: its O⊥ is checked in 3-D and may differ from Algorithm 1's
+        # pixel guess in seg.procedures (a gear on a hidden shaft reads as on the baseplate by pixels)
+        plot_energy(seg, tmp / "plots" / "kinetic_energy.png", procedures=skill.procedures)
         from pipeline.imitation.plots import plot_procedures
 
         plot_procedures(skill, tmp / "plots" / "procedures.png")

@@ -4,6 +4,7 @@ per procedure, the demo trajectory of O+ in O⊥'s frame vs the DMP reproduction
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,11 +49,19 @@ def plot_procedures(skill, path: Path) -> None:
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def plot_energy(seg: Segmentation, path: Path) -> None:
-    """Write a Fig. 3-style PNG: per-part moving energy stacked, raw total, threshold, labelled procedures."""
+def procedure_label(p) -> str:
+    """"O+ → O⊥" of a procedure (anything with ``target`` and ``reference``)."""
+    return f"{p.target} → {p.reference}"
+
+
+def energy_figure(seg: Segmentation, procedures: Sequence | None = None):
+    """The Fig. 3-style figure: per-part moving energy stacked, raw total, threshold, and one span and label per
+    procedure. ``procedures``: what to label (anything with ``target``, ``reference``, ``t_start``, ``t_end``; e.g.
+    the learned chain, whose O⊥ may differ from Algorithm 1's pixel guess); None: ``seg.procedures``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    procedures = seg.procedures if procedures is None else procedures
     t = seg.t
     fig = Figure(figsize=(11, 4), layout="constrained")
     FigureCanvasAgg(fig)
@@ -62,12 +71,12 @@ def plot_energy(seg: Segmentation, path: Path) -> None:
     ax.axhline(seg.threshold, color="k", ls="-", lw=0.8, label=f"threshold Ŵ = {seg.threshold:.3g}")
     ax.axhline(seg.noise_floor.sum(), color="k", ls=":", lw=0.8, label="noise floor Σ")
     top = max(float(seg.energy_total.max(initial=0.0)), 1e-12)
-    for p in seg.procedures:
+    for p in procedures:
         ax.axvspan(p.t_start, p.t_end, color="tab:green", alpha=0.12)
         ax.text(
             0.5 * (p.t_start + p.t_end),
             1.0,
-            f"{p.target} → {p.reference}",
+            procedure_label(p),
             ha="center",
             va="bottom",
             fontsize=7,
@@ -81,6 +90,14 @@ def plot_energy(seg: Segmentation, path: Path) -> None:
         title="Procedure changepoints (Algorithm 1): O+ → O⊥\n",
     )
     fig.legend(loc="outside right upper", fontsize=7)
+    return fig
+
+
+def plot_energy(seg: Segmentation, path: Path, procedures: Sequence | None = None) -> list[str]:
+    """Write :func:`energy_figure` as a PNG; returns the procedure labels written ("O+ → O⊥", in order)."""
+    procedures = seg.procedures if procedures is None else procedures
+    fig = energy_figure(seg, procedures)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     atomic_write_bytes(Path(path), buf.getvalue())
+    return [procedure_label(p) for p in procedures]
