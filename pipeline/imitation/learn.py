@@ -11,13 +11,15 @@ Data flow::
         │ colour + depth at t_start            │ chain.py: goal T_ref_target, demo trajectory in O⊥
         └──────────► grasp.py: fingertips ─────┤
                                                ▼ dmp.py: Cartesian DMP per procedure
-                                          skill/skill.json + plots/
+                                          skill/skill.json + learn_config.json + plots/
 
 Only camera data (through the representation) is used; the recording's ground-truth folder is never read here.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -33,13 +35,15 @@ from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.segmentation import KineticEnergyConfig, SegmentationError, plot_energy
 from pipeline.imitation.skill import Skill, SkillProcedure
-from pipeline.io.atomic import atomic_dir, check_output_dir
+from pipeline.io.atomic import atomic_dir, atomic_write_json, check_output_dir
 from pipeline.io.recording import Recording
 from pipeline.io.representation import Representation
 from pipeline.product import PART_NAMES, load_assembly
 from pipeline.report import table
 
 log = logging.getLogger(__name__)
+
+LEARN_CONFIG_FILE = "learn_config.json"  # beside skill.json: the settings the skill was learned with
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,38 @@ class LearnConfig:
     scale_eps: float = 0.02
     grasp_window_s: float = 0.4  # frames within this of t_start are searched for the closed fingertips
     grasp_stride: int = 2
+
+    def to_json(self) -> dict:
+        """JSON-ready: every field, the segmentation's as a nested object (what ``learn_config.json`` holds)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict, where: str = LEARN_CONFIG_FILE) -> LearnConfig:
+        """The config :meth:`to_json` wrote; UserError naming the valid fields for an unknown one."""
+        d = dict(d)
+        seg = dict(d.pop("segmentation", {}))
+        for given, klass in ((d, cls), (seg, KineticEnergyConfig)):
+            names = {f.name for f in dataclasses.fields(klass)}
+            unknown = sorted(set(given) - names)
+            if unknown:
+                raise UserError(f"{where}: unknown {klass.__name__} fields {', '.join(unknown)}; valid: "
+                                f"{', '.join(sorted(names))}")
+        try:
+            return cls(segmentation=KineticEnergyConfig(**seg), **d)
+        except (TypeError, ValueError) as e:
+            raise UserError(f"{where}: {e}") from None
+
+
+def load_learn_config(skill_dir: Path) -> LearnConfig:
+    """The LearnConfig a skill was learned with (``<skill_dir>/learn_config.json``, written by :func:`learn`)."""
+    path = Path(skill_dir) / LEARN_CONFIG_FILE
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path} not found (a skill learned before learn_config.json was written?)") from None
+    except json.JSONDecodeError as e:
+        raise UserError(f"{path}: not JSON ({e})") from None
+    return LearnConfig.from_json(d, str(path))
 
 
 def load_representation(path: Path) -> Representation:
@@ -136,8 +172,10 @@ def ensure_representation(demo_dir: Path, progress: bool = True) -> Path:
 
 def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool = False,
           repr_path: Path | None = None, progress: bool = True) -> Skill:
-    """Learn the skill from a recording and write ``out/skill.json`` + ``out/plots/`` atomically."""
+    """Learn the skill from a recording and write ``out/skill.json``, ``out/learn_config.json`` (``cfg``) and
+    ``out/plots/`` atomically."""
     cfg = cfg or LearnConfig()
+    log.info("learn with %s", cfg)
     t0 = time.perf_counter()
     check_output_dir(out, force)
     rec = Recording(demo_dir)
@@ -214,6 +252,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
                                 "pixel_references": [p.reference for p in seg.procedures]})
     with atomic_dir(out, force=force) as tmp:
         skill.save(tmp / "skill.json")
+        atomic_write_json(tmp / LEARN_CONFIG_FILE, cfg.to_json())
         (tmp / "plots").mkdir()
         # labelled with the chain skill.json holds: its O⊥ is checked in 3-D and may differ from Algorithm 1's
         # pixel guess in seg.procedures (a gear on a hidden shaft reads as on the baseplate by pixels)

@@ -15,9 +15,10 @@ import pytest
 
 from pipeline import geometry as G
 from pipeline.imitation import learn as learn_module
-from pipeline.imitation.learn import LearnConfig, learn
+from pipeline.imitation.learn import LEARN_CONFIG_FILE, LearnConfig, learn, load_learn_config
 from pipeline.imitation.plots import energy_figure
 from pipeline.imitation.segmentation import KineticEnergyConfig
+from pipeline.imitation.skill import load_skill
 from pipeline.io.recording import CameraInfo, write_frame, write_index
 from pipeline.io.representation import Representation
 
@@ -106,3 +107,21 @@ def test_the_energy_plot_is_labelled_with_the_chain_skill_json_holds(learned):
     assert seen["labels"] == chain and seen["figure"] == chain
     assert (out / "plots" / "kinetic_energy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
+
+def test_learn_writes_its_config_beside_the_skill_and_it_round_trips(learned):
+    out, cfg, _ = learned
+    assert (out / LEARN_CONFIG_FILE).is_file() and (out / "skill.json").is_file()
+    assert load_learn_config(out) == cfg
+    assert LearnConfig.from_json(json.loads(json.dumps(LearnConfig().to_json()))) == LearnConfig()
+    assert len(load_skill(out).procedures) == 2
+    assert not [p for p in out.parent.iterdir() if p.name != "skill"]  # no temp folder left beside it
+
+
+def test_a_learn_config_with_an_unknown_field_is_one_clear_error(tmp_path):
+    from pipeline.errors import UserError
+
+    d = LearnConfig().to_json()
+    d["segmentation"]["t_hat"] = 0.5
+    (tmp_path / LEARN_CONFIG_FILE).write_text(json.dumps(d))
+    with pytest.raises(UserError, match="unknown KineticEnergyConfig fields t_hat; valid: .*t_hat_s"):
+        load_learn_config(tmp_path)
