@@ -4,26 +4,34 @@
     >>> outcome = ex.run_procedure(0)        # ProcedureOutcome: status, reason, collision, timings
 
 Per procedure i (O+ = target, O⊥ = reference), with only camera observations and the robot's own
-joints and wrist F/T::
+joints and wrist F/T, ``_run`` goes through the phases of Algorithm 2, each a method that reads and
+refines one :class:`~pipeline.reproduction.belief.Belief`:
 
-    observe O+ (and O⊥)  ─►  grasp plan  ─►  hover, [re-observe O+]  ─►  descend, close (20 N), lift
-        ─►  tare F/T ("the value after grasp")  ─►  [observe O+ in hand (hint: FK · grasp) and O⊥]
-        ─►  DA-DMP from the observed O+-in-O⊥ pose to the learned goal  ─►  Eq. (21) per control period
-        ─►  [final approach: re-observe, goal filtering through the DMP's set_goal]  ─►  hover on the axis
-        ─►  F/T-guided compliant insertion (+ tooth-phase search)  ─►  release, retreat
+    _observe_scene   observe O+ and O⊥ (and the plate, the mate)       ─► Belief: T_base_ref, goal, seen
+    pick             grasp plan ─► hover, [re-observe O+] ─► descend, close (20 N), lift
+                     ─► tare F/T ("the value after the grasp")          ─► T_part_tcp = the grasp
+    _look_in_hand    [observe O+ in the hand (hint: FK · grasp) and O⊥] ─► T_part_tcp, T_base_ref, goal
+    _transport       DA-DMP from the observed O+-in-O⊥ pose to the goal, Eq. (21) every control period,
+                     [final fraction: re-observe, goal filtering through the DMP's set_goal]
+    _align           onto the axis above the seat [twice, from fresh estimates]
+    _insert          F/T-guided compliant insertion (+ tooth-phase search)
+    _release         open, retreat [, a gear seen high on its seat is pressed home]
 
 […] = closed loop only; ``closed_loop=False`` is the paper's ablation without re-observation after grasp.
-Eq. (21): T_base_tcp(t) = T_base_cam · T_cam_ref · T_ref_target(t) · T_target_tcp, with T_target_tcp
-measured in the hand as (T_base_cam · T_cam_target)⁻¹ · T_base_tcp(FK). A wrist force change over
-10 N from the value after the grasp at any time is a collision. The watch (safety.py) reads every control
-period of every motion, gripper action, observation and wait, and stops the arm itself; the reaction opens
-the gripper (force-limited), backs off and retreats upward, all watched. Then the camera decides: a part
-seen seated is mounted ("seated; contact during release, handled") and what depends on it goes on; a part
-seen standing on the table is picked again (``ExecConfig.retries``); otherwise the procedure failed.
+Eq. (21): T_base_tcp(t) = T_base_ref · T_ref_part(t) · T_part_tcp, T_base_ref = T_base_cam · T_cam_ref from
+the camera, and T_part_tcp (the TCP in O+'s frame) measured in the hand as (T_base_cam · T_cam_part)⁻¹ ·
+T_base_tcp(FK). A wrist force change over 10 N from the value after the grasp at any time is a collision.
+The watch (safety.py) reads every control period of every motion, gripper action, observation and wait,
+and stops the arm itself; the reaction opens the gripper (force-limited), backs off and retreats upward,
+all watched. Then the camera decides: a part seen seated is mounted ("seated; contact during release,
+handled") and what depends on it goes on; a part seen standing on the table is picked again
+(``ExecConfig.retries``); otherwise the procedure failed. Where O+ goes and the heights around it are
+in goal.py; the priors that turn estimates into beliefs in belief.py.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -32,11 +40,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline import geometry as G
-from pipeline.product import load_assembly, meshing_yaw, nearest_congruent
-from pipeline.reproduction.grasp import part_shape, part_vertices, plan_grasp, plan_press, surface_beside
-from pipeline.reproduction.insertion import InsertConfig, insert, press_down
+from pipeline.product import load_assembly
+from pipeline.reproduction.belief import Belief, in_hand_pose, jaw_centred, on_table
+from pipeline.reproduction.goal import (
+    clear_height,
+    contact_heights,
+    engage_height,
+    goal_pose,
+    mounted_near_goal,
+    supports,
+)
+from pipeline.reproduction.grasp import part_shape, plan_grasp, plan_press, surface_beside
+from pipeline.reproduction.insertion import InsertConfig, InsertResult, insert, press_down
 from pipeline.reproduction.motion import COLLISION, OK, Servo
-from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_axis, snap_upright
+from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_upright
 from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
 
 # Phases in which the fingers are around or on a part (at the pick, engaged on its shaft, pressing it): a reaction
@@ -44,7 +61,6 @@ from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
 AXIAL_PHASES = ("open", "close", "insert", "press", "release")
 
 UP = np.array([0.0, 0.0, 1.0])
-FINGER_REACH_M = 0.03  # how far beyond a held part's radius the fingers and its own error reach sideways
 log = logging.getLogger(__name__)
 
 
@@ -70,8 +86,9 @@ class ExecConfig:
     mounted_upright_deg: float = 8.0
     table_upright_deg: float = 15.0  # the part to pick, standing on the table, is snapped upright within this
     # Closed loop: a gear let go to slide home is looked at once the arm is up; found more than press_above_m high
-    # or press_tilt_deg tilted on its seat (wedged on its shaft: bench seed 7000, gear2 +4.9 mm, 6.5°), the open
-    # fingers, straddling the shaft, push it down (press_force_n), up to press_tries times
+    # or press_tilt_deg tilted on its seat (wedged on its shaft, one side on its mate's teeth: 4.9 mm high, 6.5°),
+    # the open fingers, straddling the shaft, push it down (press_force_n), up to press_tries times
+    # (tests/reproduction/test_executor.py::test_a_gear_left_high_on_its_shaft_is_pressed_home)
     press_check: bool = True
     press_above_m: float = 0.0015
     press_tilt_deg: float = 2.5
@@ -134,6 +151,7 @@ class ProcedureFailed(Exception):
         self.reason, self.collision = reason, collision
 
 
+
 class Executor:
     def __init__(self, cell, observer: Observer, skill, cfg: ExecConfig | None = None, events=None):
         self.cell, self.robot, self.observer, self.skill = cell, cell.robot, observer, skill
@@ -147,16 +165,499 @@ class Executor:
         self.placed: dict[str, np.ndarray] = {}
         self.current = -1  # index of the procedure being run
         # The clamped baseplate does not move: all its estimates of the whole case are fused (outliers left out).
-        # Per procedure, covered by the parts mounted on it, clutter and the held part, its estimate slid 1.8 mm
-        # (bench seed 7102: the CAD place of shaft2 on it taken 2.1 mm off, gear2 stuck on the shaft's top).
+        # Per procedure, covered by the parts mounted on it, clutter and the held part, its estimate slid 1.8 mm,
+        # which put the CAD place of a shaft on it 2.1 mm off: the gear meant for that shaft landed on its top
+        # (tests/reproduction/test_executor.py::test_the_clamped_plate_is_believed_from_all_its_views_of_the_case).
         self._plate = PoseAverager(fixed=True)
-        self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
+        self._avg: dict[str, PoseAverager] = {}  # this attempt's estimates of the reference and the in-hand pose
         self._held_width: float | None = None  # the width of the part between the pads, while held
-        self.belief: dict | None = None  # what the insertion acts on (T_base_ref, T_part_tcp, goal,
-        # T_base_plate), for diagnostics
+        self.belief: Belief | None = None  # what the insertion acts on, for diagnostics (set at "insert")
         self.q_home = np.asarray(self.robot.cfg.q_home, float)
 
-    # ------------------------------------------------------------------ helpers
+    # ------------------------------------------------------------------ one procedure
+    def run_procedure(self, i: int) -> ProcedureOutcome:
+        """Run procedure ``i``. After a failure what the camera sees decides: seated → mounted; knocked off but
+        standing on the table → picked again (up to ``retries``); else failed."""
+        proc = self.skill.procedures[i]
+        self.current = i
+        out = ProcedureOutcome(proc.target, proc.reference)
+        t0 = self.cell.t_s
+        self.monitor.new_log()
+        out.stops, out.force_trace = self.monitor.stops, self.monitor.trace
+        for attempt in range(1 + max(0, self.cfg.retries)):
+            self._avg = {}
+            self._held_width = None
+            try:
+                if self.monitor.hit:
+                    raise ProcedureFailed(f"the arm is stopped in contact ({self.monitor.last_delta_n:.1f} N) "
+                                          "since an earlier stop: a person must clear it")
+                self._run(proc, out)
+                out.status, out.reason = "released", ""
+                break
+            except ProcedureFailed as e:
+                err = e
+            out.status, out.reason, out.collision = "failed", err.reason, out.collision or err.collision
+            if err.collision:
+                reaction = self._react()
+                out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
+            elif not self.monitor.hit:
+                reaction = self._let_go()
+                if reaction:
+                    out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
+            if self.monitor.hit:
+                break  # stopped in contact: nothing moves any more
+            T_seen = self._in_place_after(proc)
+            if T_seen is not None:
+                # what the camera sees decides: the part is seated, whatever happened after it seated
+                stop_phase = next((st.phase for st in out.stops if st.phase != "reaction"), "")
+                out.handled = (f"seated; contact during {stop_phase}, handled" if err.collision
+                               else f"seen in place after: {err.reason}")
+                log.info("%s %s", proc.target, out.handled)
+                out.status, out.insert_status = "released", f"{out.insert_status} (seen in place)"
+                self.placed[proc.target] = T_seen
+                break
+            if not (err.collision and attempt < self.cfg.retries and self._graspable(proc.target)):
+                break
+            log.info("%s: %s; seen standing on the table: picking it again", proc.target, err.reason)
+            out.retried.append(err.reason)
+        out.duration_s = self.cell.t_s - t0
+        out.summarise(self.robot.dt)
+        if out.status == "released":
+            out.reason = ""
+            self.mounted.append(proc.target)
+        return out
+
+    def _run(self, proc, out: ProcedureOutcome) -> None:
+        """Algorithm 2 for one procedure, phase by phase (see the module); a failure raises ProcedureFailed."""
+        self.servo.sync()
+        self._require_supports(proc)
+        b = self._observe_scene(proc)
+        self._mark(out, "grasp")
+        plan = self.pick(proc, b)
+        self._mark(out, "transport")
+        self._look_in_hand(proc, plan, b, out)
+        self._transport(proc, b, out)
+        self._mark(out, "align")
+        b = self._align(proc, b)
+        self._mark(out, "insert")
+        res = self._insert(proc, b, out)
+        self._mark(out, "release")
+        self._release(proc, plan.release_width_m, b, res, out)
+
+    def _mark(self, out: ProcedureOutcome, phase: str) -> None:
+        out.phases_s[phase] = round(self.cell.t_s, 3)
+
+    # ------------------------------------------------------------------ the phases of Algorithm 2
+    def _require_supports(self, proc) -> None:
+        """O⊥ and the parts O+ rests on (goal.supports) must be in place: assembled by this executor, or, if their
+        procedure failed, seen in place now (then they count as mounted)."""
+        P, R = proc.target, proc.reference
+        targets = [q.target for q in self.skill.procedures]
+        for S in (R, *supports(self.spec, proc)):
+            if S in targets and S not in self.mounted:
+                T_seen = self._seen_in_place(self.skill.procedures[targets.index(S)])
+                if T_seen is None:
+                    raise ProcedureFailed(f"its reference {R} was not assembled" if S == R
+                                          else f"{S}, which {P} rests on, was not assembled")
+                log.info("%s (failed earlier) is seen in place: going on", S)
+                self.mounted.append(S)
+                self.placed[S] = T_seen
+
+    def _observe_scene(self, proc) -> Belief:
+        """Observe: O+ on the table, O⊥, the plate and the mate, fused and with their priors; the goal."""
+        cfg = self.cfg
+        P, R = proc.target, proc.reference
+        if not self.monitor.rebase("observe"):  # empty gripper
+            self._check(COLLISION, "the first look")
+        self._event("observe")
+        mate = self.spec.parts[P].meshes_with
+        labels = list(dict.fromkeys([P, R, "baseplate", *([mate] if mate else [])]))
+        obs = self._observe(labels, n=cfg.observe_n)
+        if (P not in obs or R not in obs) and self._clear_view():
+            # the arm, hovering low where it let the last part go, hides what lies within a few centimetres of
+            # below it: look again with the arm at home, above the camera's view of the work area
+            # (tests/reproduction/test_executor.py::test_a_part_hidden_by_the_arm_is_looked_for_from_home)
+            obs.update(self._observe([k for k in labels if k not in obs], n=cfg.observe_n))
+        seen: dict[str, np.ndarray] = {}
+        if "baseplate" in obs:
+            self._seen_ref("baseplate", obs["baseplate"].T_base_part, seen)
+        for k, o in obs.items():
+            if k not in (P, "baseplate"):
+                seen[k] = self._seen_ref(k, o.T_base_part, seen, fuse=False)
+        if P not in obs:
+            raise ProcedureFailed(f"{P} not found by the camera")
+        # the part to pick stands on the table on its flat bottom: upright within table_upright_deg (a gear half
+        # hidden by the person's hand was estimated 10° tilted; grasped along that axis, a fingertip went into the
+        # table at 512 N; test_executor.py::test_the_part_to_pick_is_taken_upright_within_the_table_prior)
+        seen[P] = self._on_table(P, self._upright(obs[P].T_base_part, self.cfg.table_upright_deg))
+        if R not in seen and R in self.placed:
+            # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
+            # again from where it was let go; failing that, that pose is the best knowledge there is
+            again = self._observe([R], hints={R: self.placed[R]}, n=cfg.observe_n)
+            seen[R] = self._seen_ref(R, again[R].T_base_part if R in again else self.placed[R], seen, fuse=False)
+            if R not in again:
+                log.info("%s not seen: using where it was let go", R)
+        if R not in seen:
+            raise ProcedureFailed(f"{R} not found by the camera")
+        b = Belief(P, T_base_ref=seen[R], goal=np.eye(4), seen=seen)
+        b.goal = self._goal(proc, b)
+        return b
+
+    def pick(self, proc, b: Belief):
+        """Grasp: plan → hover → [re-observe] → descend → close → check the finger gap → lift → tare. Returns the
+        plan; ``b`` gets the grasp (T_part_tcp) and the goal turned as the grasp needs (``b.seen`` is updated in
+        place if O+ moved before the grasp)."""
+        plan = self._approach_pick(proc, b)
+        self._grasp_and_lift(proc, plan, b.seen[proc.target])
+        if plan.goal_turn_rad:
+            # the only finger lines clear at the pick need the part turned at the goal (whole tooth pitches for a
+            # gear): every later goal keeps that turn
+            b.turn_rad = plan.goal_turn_rad
+            b.goal = b.goal @ G.make_T(G.rot_z(plan.goal_turn_rad), np.zeros(3))
+        if not self.monitor.rebase("transport"):  # the paper's reference: the force after the grasp
+            self._check(COLLISION, "lift")
+        self._held_width = plan.width_m  # the pads are on a part this wide until the release
+        b.T_part_tcp_grasp = plan.T_part_tcp
+        b.T_part_tcp = jaw_centred(plan.T_part_tcp) if self.cfg.jaw_centring else plan.T_part_tcp
+        return plan
+
+    def _approach_pick(self, proc, b: Belief):
+        """Plan the grasp of O+ as seen and go to its hover; closed loop: look again from there, and plan again if
+        it moved (a person took it). Returns the plan for ``b.seen[O+]``."""
+        cfg, servo = self.cfg, self.servo
+        P, R = proc.target, proc.reference
+        part = self.spec.parts.get(P)
+        turn_step = 2 * math.pi / part.teeth if part is not None and part.teeth else math.radians(15.0)
+        hidden_ok = False  # seen from home where it was: the gripper at the pre-grasp pose hides it
+        for _attempt in range(4):
+            T_b_part = b.seen[P]
+            T_b_goal = b.seen[R] @ b.goal
+            pts = self._scene_points()
+            plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal,
+                              mounted_near_goal(self.spec, proc, self.mounted, T_b_goal, b.seen), self.robot,
+                              floor_m=surface_beside(R, b.goal, P), scene_points=pts, turn_step_rad=turn_step)
+            if plan.reason:
+                raise ProcedureFailed(plan.reason)
+            log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "
+                      "%d scene points, turned at the goal by %.1f°", P, _attempt + 1,
+                      math.degrees(plan.yaw_changed_rad), 1e3 * plan.T_part_tcp[2, 3], 0 if pts is None else len(pts),
+                      math.degrees(plan.goal_turn_rad))
+            T_hover = T_b_part @ plan.T_part_tcp
+            T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]
+            self.monitor.set_phase("open")
+            self._open(plan.open_width_m, "opening before the approach")
+            self._event("approach")
+            self._check(servo.joint_move(T_hover, cfg.transfer_s), "approach")
+            if not cfg.closed_loop:
+                return plan
+            # from the estimate before the approach first (the open gripper hides part of it; the detector
+            # may miss it then), else detected afresh (it may have been moved)
+            again = self._observe([P], hints={P: T_b_part}, n=cfg.observe_n)
+            if P not in again:
+                again = self._observe([P], n=cfg.observe_n)
+            looked_home = False
+            if P not in again:
+                if hidden_ok:  # seen from home where it was: the gripper at the pre-grasp pose hides it
+                    log.info("%s hidden at the pre-grasp pose: grasping at the estimate from home", P)
+                    return plan
+                # hidden under the gripper, or moved (a person's hand took it away while the arm came, and it
+                # would be grasped where it had been): look from home, where the arm hides none of the work area
+                # (the hidden case: test_executor.py::test_a_part_hidden_by_the_arm_is_looked_for_from_home)
+                self._clear_view()
+                again = self._observe([P], n=cfg.observe_n)
+                if P not in again:
+                    raise ProcedureFailed(f"{P} not found by the camera after the approach (moved?)")
+                looked_home = True
+            T_new = self._on_table(P, self._upright(again[P].T_base_part, cfg.table_upright_deg))
+            if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) >= cfg.reobserve_move_m:
+                b.seen[P] = T_new  # it moved (someone took it): plan the grasp again
+            elif looked_home:
+                hidden_ok = True  # where it was: back to the pre-grasp pose
+            else:
+                return plan
+        raise ProcedureFailed(f"{P} kept moving before the grasp")
+
+    def _grasp_and_lift(self, proc, plan, T_b_part: np.ndarray) -> None:
+        """From the hover: down along the part's axis (slowly for the last ``final_m``), close, check the gap, lift
+        back to the hover."""
+        cfg, servo = self.cfg, self.servo
+        T_grasp = T_b_part @ plan.T_part_tcp
+        T_hover = T_grasp.copy()
+        T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]
+        self._event("descend")
+        T_near = T_grasp.copy()
+        T_near[:3, 3] += cfg.final_m * T_b_part[:3, 2]
+        self._check(servo.line(T_near, cfg.descend_speed_m_s, settle_s=0.0), "descent to the grasp")
+        self._check(servo.line(T_grasp, cfg.final_speed_m_s), "descent to the grasp")
+        held = self._close(cfg.grip_force_n, plan.width_m)
+        gap = self.robot.finger_gap_m()
+        if not held or abs(gap - plan.width_m) > 0.006:
+            raise ProcedureFailed(f"grasp missed {proc.target} (finger gap {gap * 1e3:.1f} mm, "
+                                  f"expected {plan.width_m * 1e3:.1f})")
+        servo.sync()
+        self._event("lift")
+        T_near = servo.T_cmd.copy()
+        T_near[:3, 3] += cfg.final_m * UP
+        self._check(servo.line(T_near, cfg.final_speed_m_s, settle_s=0.0), "lift")
+        self._check(servo.line(T_hover, cfg.descend_speed_m_s, settle_s=0.3), "lift")
+
+    def _look_in_hand(self, proc, plan, b: Belief, out: ProcedureOutcome) -> None:
+        """Closed loop: observe O+ in the hand (hint: FK · the grasp) and O⊥; T_part_tcp of Eq. (21) as measured,
+        O⊥ and the goal from the fresh views. Open loop: the grasp is T_part_tcp."""
+        P, R = proc.target, proc.reference
+        b.T_base_tcp = self.servo.T_measured()
+        if not self.cfg.closed_loop:
+            return
+        hint = {P: b.T_base_tcp @ G.invert(plan.T_part_tcp)}
+        inhand = self._observe(list(dict.fromkeys([P, R, "baseplate"])), hints=hint, n=self.cfg.observe_n)
+        if P in inhand:
+            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, inhand[P].T_base_part, b))
+            out.slip_mm = 1e3 * float(np.linalg.norm(b.T_part_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
+        if "baseplate" in inhand:
+            self._seen_ref("baseplate", inhand["baseplate"].T_base_part, b.seen)
+        if R in inhand:
+            b.T_base_ref = b.seen[R] = self._seen_ref(R, inhand[R].T_base_part, b.seen)
+        b.goal = self._goal(proc, b)
+
+    def _transport(self, proc, b: Belief, out: ProcedureOutcome) -> None:
+        """The DA-DMP from the observed O+-in-O⊥ pose to the goal, planned (``out.plan_t_s``, ``out.plan_m``) and
+        followed at the control rate through Eq. (21), held above the mounted neighbours (``b.approach_m``)."""
+        self._event("transport")
+        T_ref_part0 = G.invert(b.T_base_ref) @ b.T_base_tcp @ G.invert(b.T_part_tcp)
+        da = proc.dmp
+        da.plan(G.T_to_pq(T_ref_part0), G.T_to_pq(b.goal))
+        dmp = da.dmp_
+        dmp.configure(start=G.T_to_pq(T_ref_part0), goal=G.T_to_pq(b.goal))
+        b.engage_m = engage_height(proc, b.goal, self.cfg.engage_margin_m)
+        # the approach passes above the mounted neighbours
+        b.approach_m = max(b.engage_m, clear_height(self.spec, proc, self.mounted, self.cfg.engage_margin_m))
+        out.plan_t_s, out.plan_m = self._planned_tcp(dmp, b)
+        self._follow(dmp, proc, b)
+
+    def _planned_tcp(self, dmp, b: Belief) -> tuple[np.ndarray, np.ndarray]:
+        """The transport as planned before it starts: the DMP's open-loop rollout mapped by Eq. (21) to TCP
+        positions in the base frame, held above the reference's top as :meth:`_follow` holds it. Returns (simulated
+        seconds, (K, 3) m); the online goal updates of the closed loop are not in it."""
+        T, Y = dmp.open_loop()
+        pos = np.empty((len(Y), 3))
+        for k, y in enumerate(Y):
+            T_ref_part = G.pq_to_T(y)
+            T_ref_part[2, 3] = max(T_ref_part[2, 3], b.goal[2, 3] + b.approach_m)
+            pos[k] = b.tcp_pose(T_ref_part)[:3, 3]
+        return self.cell.t_s + T, pos
+
+    def _follow(self, dmp, proc, b0: Belief) -> None:
+        """Step the DMP at the control rate; Eq. (21) maps each pose to the TCP in the frames of ``b0`` (the belief
+        the transport started from, left as it is); closed loop: goal filtering online, the fresh estimates' goal
+        expressed in those frames and given to the DMP (set_goal)."""
+        cfg, servo, dt = self.cfg, self.servo, self.robot.dt
+        tau = dmp.tau_
+        g_cmd = b0.goal.copy()
+        next_obs = (1.0 - cfg.final_fraction) * tau
+        n_max = int((tau + cfg.max_dmp_extra_s) / dt)
+        for k in range(n_max):
+            t = (k + 1) * dt
+            y, _ = dmp.step(dt=dt)
+            T_ref_part = G.pq_to_T(y)
+            lat = np.linalg.norm(T_ref_part[:2, 3] - g_cmd[:2, 3])
+            # Keep the part above the reference's top until it is on the axis (the demo's insertion is
+            # replaced by the compliant one).
+            T_ref_part[2, 3] = max(T_ref_part[2, 3], g_cmd[2, 3] + b0.approach_m)
+            self._check(servo.tick(b0.tcp_pose(T_ref_part)), "transport")  # Eq. (21)
+            if cfg.closed_loop and t >= next_obs and t < tau:
+                next_obs = t + cfg.online_period_s
+                est = self._refine(proc, b0, n=1)
+                # The same end-effector pose in the frame the DMP runs in (Eq. 21 with the new estimates).
+                g_cmd = (G.invert(b0.T_base_ref) @ est.T_base_ref @ est.goal @ est.T_part_tcp
+                         @ G.invert(b0.T_part_tcp))
+                dmp.set_goal(G.T_to_pq(g_cmd))
+            if t >= tau and lat < 0.0005:
+                break
+
+    def _align(self, proc, b: Belief) -> Belief:
+        """Onto the axis, ``b.approach_m`` above the seat; closed loop: once more, slowly, from fresh estimates.
+        Returns the belief the insertion acts on."""
+        self._event("align")
+        for speed in (self.cfg.approach_speed_m_s, 0.02) if self.cfg.closed_loop else (self.cfg.approach_speed_m_s,):
+            b = self._refine(proc, b)
+            T_pre = b.tcp_pose(b.goal)
+            T_pre[:3, 3] += b.approach_m * b.T_base_ref[:3, 2]
+            self._check(self.servo.line(T_pre, speed), "alignment above the seat")
+        return b
+
+    def _refine(self, proc, b: Belief, n: int | None = None) -> Belief:
+        """Closed loop: re-observe O+ (in the hand) and O⊥; returns a new Belief with the updated T_base_ref,
+        T_part_tcp and goal (``b`` itself is left as it was; ``b.seen`` is updated). Open loop: ``b``."""
+        if not self.cfg.closed_loop:
+            return b
+        P, R = proc.target, proc.reference
+        b = dataclasses.replace(b, T_base_tcp=self.servo.T_measured())
+        mate = self.spec.parts[P].meshes_with
+        labels = list(dict.fromkeys([P, R, "baseplate"] + ([mate] if mate else [])))
+        obs = self._observe(labels, hints={P: b.T_base_part}, n=n or self.cfg.observe_n)
+        if "baseplate" in obs:
+            self._seen_ref("baseplate", obs["baseplate"].T_base_part, b.seen)
+        if R in obs:
+            b.T_base_ref = b.seen[R] = self._seen_ref(R, obs[R].T_base_part, b.seen)
+        for k in labels[2:]:
+            if k in obs and k != "baseplate":
+                b.seen[k] = self._seen_ref(k, obs[k].T_base_part, b.seen)
+        if P in obs:
+            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, obs[P].T_base_part, b))
+        b.goal = self._goal(proc, b)
+        return b
+
+    def _insert(self, proc, b: Belief, out: ProcedureOutcome) -> InsertResult:
+        """F/T-guided compliant insertion from the hover on the axis (insertion.py), with a tooth-phase search for
+        a gear; a gear is let go once its bore is on the shaft and its teeth are past every mate's top."""
+        cfg = self.cfg
+        self.belief = b  # what it acts on (diagnostics)
+        self._event("insert")
+        self.monitor.set_phase("insert")
+        part = self.spec.parts.get(proc.target)
+        yaw_search = math.pi / part.teeth if part is not None and part.meshes_with else None
+        h_contact, more = b.engage_m - cfg.engage_margin_m, contact_heights(self.spec, proc, self.mounted)
+        # Pushing a gear down its last millimetres with the stiff arm gave 10-24 N contact spikes (3 of 24
+        # procedures, measured); sliding down by its own weight it seats. No test pins the depth.
+        release_below = (min((h_contact, *more)) - cfg.gear_release_depth_m
+                         if proc.target.startswith("gear") and cfg.gear_release_depth_m is not None else None)
+        res = insert(self.servo, self.monitor, b.tcp_pose(b.goal), b.T_base_ref[:3, 2], b.T_base_goal[:3, 3],
+                     cfg.insert, yaw_search, contact_height_m=h_contact, more_contacts_m=more,
+                     release_engaged_m=cfg.release_engaged_m, release_below_m=release_below)
+        out.insert_status = res.status
+        log.debug("insert: %s", res)
+        if res.status == COLLISION:
+            self._check(COLLISION, "insertion")
+        return res
+
+    def _release(self, proc, width_m: float, b: Belief, res: InsertResult, out: ProcedureOutcome) -> None:
+        """Open to ``width_m``, retreat along the axis; closed loop: a gear seen high on its seat is pressed home."""
+        cfg, servo = self.cfg, self.servo
+        self._event("release")
+        servo.sync()
+        self.placed[proc.target] = servo.T_cmd @ G.invert(b.T_part_tcp)
+        self._open(width_m, "release")
+        self._held_width = None
+        servo.sync()
+        if not self.monitor.rebase("retreat"):
+            self._check(COLLISION, "release")
+        T_up = servo.T_cmd.copy()
+        T_up[:3, 3] += cfg.hover_m * b.T_base_ref[:3, 2]
+        self._check(servo.line(T_up, cfg.descend_speed_m_s), "retreat")
+        if not res.ok:
+            raise ProcedureFailed(f"insertion {res.status}: {res.depth_left_m * 1e3:.1f} mm above the seat")
+        part = self.spec.parts.get(proc.target)
+        if cfg.closed_loop and cfg.press_check and part is not None and part.teeth:
+            self._press_if_high(proc, b.T_base_goal, b.seen, out)
+
+    def _press_if_high(self, proc, T_b_goal: np.ndarray, seen: dict, out: ProcedureOutcome) -> None:
+        """A gear let go on its shaft, seen high or tilted on its seat, is pushed down by the open fingertips on
+        either side of the shaft, along the finger line nearest to its lean that clears the mounted neighbours."""
+        cfg, robot, servo = self.cfg, self.robot, self.servo
+        P, R = proc.target, proc.reference
+        a = T_b_goal[:3, 2]
+        for attempt in range(cfg.press_tries):
+            obs = self._observe([P], hints={P: self.placed[P]}, n=cfg.observe_n)
+            if P not in obs:
+                return
+            rel = G.invert(T_b_goal) @ obs[P].T_base_part
+            high, tilt = float(rel[2, 3]), G.axis_tilt(rel[:3, :3], np.eye(3))
+            if high < cfg.press_above_m and tilt < math.radians(cfg.press_tilt_deg):
+                return
+            lean = rel[:2, 2]  # the second try turned by 90°
+            yaw = (math.atan2(lean[1], lean[0]) if np.linalg.norm(lean) > 1e-3 else 0.0) + 0.5 * math.pi * attempt
+            near = mounted_near_goal(self.spec, proc, self.mounted, T_b_goal, seen)
+            mounted = {k: v for k, v in near.items() if k not in (P, R)}
+            T_pt, width = plan_press(P, yaw, T_b_goal, mounted, robot)
+            if T_pt is None:
+                log.info("%s seen %.1f mm high, %.1f° tilted: no finger line to press it clears the neighbours",
+                         P, 1e3 * high, math.degrees(tilt))
+                return
+            log.info("%s seen %.1f mm high, %.1f° tilted on its seat: pressing it down (try %d)", P, 1e3 * high,
+                     math.degrees(tilt), attempt + 1)
+            self._event("press")
+            T_end = T_b_goal @ T_pt
+            start = max(high, 0.0) + part_shape(P).radius_m * math.sin(tilt) + 0.008
+            T_above, T_start = T_end.copy(), T_end.copy()
+            T_above[:3, 3] += (start + 0.03) * a
+            T_start[:3, 3] += start * a
+            self._open(width, "the move to press")
+            servo.sync()
+            self._check(servo.line(T_above, cfg.descend_speed_m_s), "the move to press")
+            self._check(servo.line(T_start, cfg.descend_speed_m_s), "the move to press")
+            if not self.monitor.rebase("press"):
+                self._check(COLLISION, "the move to press")
+            st, h_end = press_down(servo, self.monitor, T_end, a, start, cfg.press_force_n,
+                                   speed_m_s=cfg.insert.slow_speed_m_s)
+            out.insert_status += f", pressed ({st}, {1e3 * h_end:+.1f} mm)"
+            if st == COLLISION:
+                self._check(COLLISION, "pressing the gear home")
+            self.monitor.set_phase("retreat")  # no re-tare: the fingertips may still touch the gear
+            self._check(servo.line(T_above, cfg.descend_speed_m_s), "the retreat after pressing")
+
+
+    # ------------------------------------------------------------------ belief: priors and fusion
+    def _goal(self, proc, b: Belief) -> np.ndarray:
+        """T_ref_part at the end for the belief ``b`` (goal.goal_pose, with this executor's settings)."""
+        return goal_pose(self.spec, proc, b.T_base_ref, b.T_base_part, b.seen, b.turn_rad,
+                         snap_to_cad=self.cfg.snap_goal_to_cad, overtravel_m=self.cfg.insert.overtravel_m)
+
+    def _on_table(self, name: str, T: np.ndarray) -> np.ndarray:
+        """``T`` raised onto the table the camera sees around the part (belief.on_table)."""
+        return on_table(T, part_shape(name).radius_m, self._scene_points())
+
+    def _upright(self, T: np.ndarray, prior_deg: float | None = None) -> np.ndarray:
+        return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg if prior_deg is None else prior_deg))
+
+    def _ref_pose(self, name: str, T: np.ndarray, mounted: bool, T_b_plate: np.ndarray | None = None) -> np.ndarray:
+        """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior).
+        Where a part this robot mounted on the baseplate (pushed home by force, see insertion.py) stands is its
+        hole's, not the camera's: its frame origin is at its CAD mounted place on the believed plate
+        (``T_b_plate``), and it stands upright in the hole (within ``mounted_upright_deg``). Seen from above, a
+        standing shaft's position along its axis read 9.8-12.5 mm high (gears meant for it, let go that far above
+        their seat, wedged); its axis read 0.6-5.0° tilted, mostly towards -x, -y of the base, 1-4 mm at its top
+        (gears landed on the shaft's top beside its end), while every such shaft stood upright within 0.05°
+        (ground truth at 12 gear insertions on four bench layouts; with this prior the shaft's top was believed
+        within 0.6 mm, and all 24 procedures of those layouts succeeded). The plate's estimate is within 0.4 mm
+        (measured, same cases). Pinned by tests/reproduction/test_executor.py::
+        test_a_mounted_shaft_stands_upright_at_its_place_on_the_plate and
+        test_gear_onto_a_mounted_shaft_read_high_seats.
+        """
+        if not mounted or name == "baseplate":
+            return self._upright(T)
+        part = self.spec.parts.get(name)
+        if T_b_plate is not None and part is not None and part.reference == "baseplate" and self._on_plate(name):
+            T = self._upright(T, self.cfg.mounted_upright_deg)
+            T[:3, 3] = (T_b_plate @ part.T_ref_part)[:3, 3]
+        return T
+
+    def _seen_ref(self, name: str, T: np.ndarray, seen: dict, fuse: bool = True) -> np.ndarray:
+        """A reference's estimate ``T`` as believed: the baseplate fused over the case (``seen['baseplate']`` is
+        updated), another part via :meth:`_ref_pose` on the believed plate, fused over the procedure if ``fuse``."""
+        if name == "baseplate":
+            seen["baseplate"] = self._plate.add(self._upright(T))
+            return seen["baseplate"]
+        T = self._ref_pose(name, T, name in self.mounted, seen.get("baseplate"))
+        return self._fuse(name, T) if fuse else T
+
+    def _on_plate(self, name: str) -> bool:
+        """False if the skill mounts ``name`` somewhere other than the baseplate (its CAD reference): then the CAD
+        place does not apply."""
+        return not any(q.target == name and q.reference != "baseplate" for q in self.skill.procedures)
+
+    def _fuse(self, key: str, T: np.ndarray) -> np.ndarray:
+        """Average with this procedure's earlier estimates of the same rigid pose (closed loop): the reference
+        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n."""
+        return self._avg.setdefault(key, PoseAverager()).add(T)
+
+    def _in_hand(self, T_b_tcp: np.ndarray, T_b_part: np.ndarray, b: Belief) -> np.ndarray:
+        """T_part_tcp measured in the hand (belief.in_hand_pose: upright between the pads, the grasp's depth),
+        centred between the jaws."""
+        T_part_tcp = in_hand_pose(T_b_tcp, T_b_part, math.radians(self.cfg.upright_prior_deg),
+                                  b.T_part_tcp_grasp if self.cfg.grasp_depth_prior else None)
+        return jaw_centred(T_part_tcp) if self.cfg.jaw_centring else T_part_tcp
+
+    # ------------------------------------------------------------------ watched motion, gripper and observation
     def _event(self, phase: str) -> None:
         log.debug("%s: %s at sim %.2f s (wall %.1f s)", self.skill.procedures[self.current].target, phase,
                   self.cell.t_s, time.perf_counter())
@@ -222,94 +723,7 @@ class Executor:
         points = getattr(self.observer, "points", None)
         return points() if callable(points) else None
 
-    def _on_table(self, name: str, T: np.ndarray) -> np.ndarray:
-        """An upright part standing on the table is not below it: its bottom (its frame's origin) is raised to the
-        height of the table around it, measured in the camera's points in a ring beside the part (the lowest surface
-        there; within 2 cm of the estimate). Seen from above, a standing shaft's height read 10.9 mm low (bench seed
-        7006: the grasp would have put the fingertips into the table). An estimate above the table is kept: lowering
-        it is what could put the fingertips into the table (an interference case, 7205, hit it with 483 N after a
-        two-sided correction; not traced further)."""
-        pts = self._scene_points()
-        if pts is None or not len(pts):
-            return T
-        r = part_shape(name).radius_m
-        d = np.linalg.norm(pts[:, :2] - T[:2, 3], axis=1)
-        z = pts[(d > r + 0.005) & (d < r + 0.03), 2]
-        if len(z) < 30:
-            return T
-        lo = np.percentile(z, 10)
-        z_table = float(np.median(z[z < lo + 0.004]))
-        if not 0.0 < z_table - T[2, 3] < 0.02:
-            return T
-        T = T.copy()
-        T[2, 3] = z_table
-        return T
-
-    def _upright(self, T: np.ndarray, prior_deg: float | None = None) -> np.ndarray:
-        return snap_upright(T, UP, math.radians(self.cfg.upright_prior_deg if prior_deg is None else prior_deg))
-
-    def _ref_pose(self, name: str, T: np.ndarray, mounted: bool, T_b_plate: np.ndarray | None = None) -> np.ndarray:
-        """A reference part's pose. A part lying on the table, or the clamped baseplate, is upright (prior).
-        Where a part this robot mounted on the baseplate (pushed home by force, see insertion.py) stands is its
-        hole's, not the camera's: its frame origin is at its CAD mounted place on the believed plate
-        (``T_b_plate``), and it stands upright in the hole (within ``mounted_upright_deg``). Seen from above, a
-        standing shaft's position along its axis read 9.8-12.5 mm high (bench seeds 7000/7001: gears meant for it
-        let go that far above their seat wedged); its axis read 0.6-5.0° tilted, mostly towards -x, -y of the
-        base, 1-4 mm at its top (bench seeds 7000-7202: gears landed on the shaft's top beside its end), while
-        every such shaft stood upright within 0.05° (ground truth at 12 gear insertions, seeds 7000, 7006, 7100,
-        7103; with this prior the shaft's top was believed within 0.6 mm, and all 24 procedures succeeded).
-        The plate's estimate is within 0.4 mm (measured, same cases)."""
-        if not mounted or name == "baseplate":
-            return self._upright(T)
-        part = self.spec.parts.get(name)
-        if T_b_plate is not None and part is not None and part.reference == "baseplate" and self._on_plate(name):
-            T = self._upright(T, self.cfg.mounted_upright_deg)
-            T[:3, 3] = (T_b_plate @ part.T_ref_part)[:3, 3]
-        return T
-
-    def _seen_ref(self, name: str, T: np.ndarray, seen: dict, fuse: bool = True) -> np.ndarray:
-        """A reference's estimate ``T`` as believed: the baseplate fused over the case (``seen['baseplate']`` is
-        updated), another part via :meth:`_ref_pose` on the believed plate, fused over the procedure if ``fuse``."""
-        if name == "baseplate":
-            seen["baseplate"] = self._plate.add(self._upright(T))
-            return seen["baseplate"]
-        T = self._ref_pose(name, T, name in self.mounted, seen.get("baseplate"))
-        return self._fuse(name, T) if fuse else T
-
-    def _on_plate(self, name: str) -> bool:
-        """False if the skill mounts ``name`` somewhere other than the baseplate (its CAD reference): then the CAD
-        place does not apply."""
-        return not any(q.target == name and q.reference != "baseplate" for q in self.skill.procedures)
-
-    def _fuse(self, key: str, T: np.ndarray) -> np.ndarray:
-        """Average with this procedure's earlier estimates of the same rigid pose (closed loop): the reference
-        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n."""
-        return self._avg.setdefault(key, PoseAverager()).add(T)
-
-    def _in_hand(self, T_b_tcp: np.ndarray, T_b_part: np.ndarray) -> np.ndarray:
-        """T_target_tcp measured in the hand. The part's position in the TCP frame is kept as observed;
-        its axis is taken along −Z_tcp when the estimate is within the upright prior (the parallel pads
-        hold it that way), so a tilt error of the estimate does not swing the part's position."""
-        T_tcp_part = snap_axis(G.invert(T_b_tcp) @ T_b_part, np.array([0.0, 0.0, -1.0]),
-                               math.radians(self.cfg.upright_prior_deg))
-        if self.cfg.grasp_depth_prior and self._grasp is not None:
-            # Along the approach axis the fingers closed sideways on a part resting on the table at the planned
-            # height: it does not move along it (< 1 mm on lifting, measured) unless knocked. Seen in the hand,
-            # half hidden by the fingers, a gear's estimate slid 10 mm along it (bench seed 7001: let go 16 mm
-            # high). Believing estimates within 6 mm of the grasp instead: 2 of 4 gear1s let go off their seat
-            # (bench cases 7001/7002; 0 of 2 with the grasp's depth, 7000/7001), so the grasp's depth is kept.
-            T_tcp_part[2, 3] = G.invert(self._grasp)[2, 3]
-        return self._jaw_centred(G.invert(T_tcp_part))
-
-    def _jaw_centred(self, T_part_tcp: np.ndarray) -> np.ndarray:
-        """The symmetric jaws centre a round part between the pads: along the closing axis (Y_tcp) its axis is at
-        0 (measured < 0.2 mm, tests/sim/test_robot.py); only the other two directions can slip."""
-        if not self.cfg.jaw_centring:
-            return T_part_tcp
-        T_tcp_part = G.invert(T_part_tcp)
-        T_tcp_part[1, 3] = 0.0
-        return G.invert(T_tcp_part)
-
+    # ------------------------------------------------------------------ after a stop or a failure
     def _react(self) -> str:
         """The reaction to a stop of the watch (which already stopped the arm and the fingers in the period of the
         contact): open the gripper (force-limited; not when opening is what met the obstacle), back off
@@ -452,466 +866,3 @@ class Executor:
         ok = (np.linalg.norm(d[:2]) <= 0.002 and abs(d[2]) <= 0.003
               and G.axis_tilt(T[:3, :3], M[:3, :3]) <= math.radians(3.0))
         return obs[P].T_base_part if ok else None
-
-    # ------------------------------------------------------------------ goal
-    def _goal(self, proc, T_b_ref: np.ndarray, T_b_part: np.ndarray, seen: dict) -> np.ndarray:
-        """T_ref_target at the end: the learned goal, refined to CAD and turned to mesh with the mate."""
-        g = np.asarray(proc.goal_pose, float).copy()
-        part = self.spec.parts.get(proc.target)
-        if self.cfg.snap_goal_to_cad and part is not None and part.reference == proc.reference:
-            # Within 4 mm of the CAD mounted pose across the axis and 5° of tilt; along the axis from 4 mm below to
-            # as far above as the insertion looks for the bottom: a standing shaft's height reads high from above,
-            # in the demo too (demo 501: shaft2's goal 9.8 mm high; the insertion then took the hole's chamfer
-            # 2 mm in for the seat and let the shaft go leaning 21-26°, bench seeds 7002/7101).
-            nom = part.T_ref_part
-            d = g[:3, 3] - nom[:3, 3]
-            if (np.linalg.norm(d[:2]) < 0.004 and -0.004 < d[2] < self.cfg.insert.overtravel_m
-                    and G.axis_tilt(g[:3, :3], nom[:3, :3]) < math.radians(5)):
-                yaw = math.atan2(*(nom[:3, :3].T @ g[:3, :3])[[1, 0], 0])
-                g = nom @ G.make_T(G.rot_z(yaw), np.zeros(3))
-        # yaw: the nearest equivalent of the learned one to the part's present yaw (symmetric parts)
-        R_rel = (T_b_ref[:3, :3] @ g[:3, :3]).T @ T_b_part[:3, :3]
-        if part is not None and part.meshes_with and part.meshes_with in seen and "baseplate" in seen:
-            T_b_plate = seen["baseplate"]
-            yaw_mesh = meshing_yaw(self.spec, proc.target, G.invert(T_b_plate) @ seen[part.meshes_with])
-            R_plate_now = T_b_plate[:3, :3].T @ T_b_part[:3, :3]
-            yaw_now = math.atan2(R_plate_now[1, 0], R_plate_now[0, 0])
-            yaw = nearest_congruent(yaw_now + self._turn, yaw_mesh, 2 * math.pi / part.teeth)
-            R_b_goal = T_b_plate[:3, :3] @ G.rot_z(yaw)
-            g[:3, :3] = T_b_ref[:3, :3].T @ R_b_goal
-        elif part is not None and part.reference is not None:
-            # gears turn by whole tooth pitches (their look and collision are periodic), shafts freely
-            turn = math.atan2(R_rel[1, 0], R_rel[0, 0]) + self._turn
-            pitch = 2 * math.pi / part.teeth if part.teeth else None
-            g = g @ G.make_T(G.rot_z(pitch * round(turn / pitch) if pitch else turn), np.zeros(3))
-        return g
-
-    def _mounted_near_goal(self, proc, T_b_goal: np.ndarray, seen: dict) -> dict[str, np.ndarray]:
-        """Parts already assembled, as T_goal_part (their CAD mounted poses on the observed baseplate, seen
-        from the goal pose ``T_b_goal`` with the yaw the part will really have), for the pad clearance check."""
-        out = {}
-        if "baseplate" in seen:
-            T_b_plate = seen["baseplate"]
-        else:  # the reference's nominal place on the plate
-            T_b_plate = seen[proc.reference] @ G.invert(self.spec.T_base_part_mounted(proc.reference))
-        for name in self.mounted:
-            if name != proc.target and name != proc.reference:
-                out[name] = G.invert(T_b_goal) @ T_b_plate @ self.spec.T_base_part_mounted(name)
-        return out
-
-    def _tops_near_goal(self, proc, reach_m: float = 0.0, skip: tuple[str, ...] = ()) -> list[float]:
-        """Heights above the seat (along the axis) of the tops of the parts mounted so far whose footprint overlaps
-        the target's at the goal, grown by ``reach_m``, from the CAD chain (``skip``: parts left out)."""
-        out = []
-        T_plate_goal = self.spec.T_base_part_mounted(proc.target)
-        r = part_shape(proc.target).radius_m + reach_m
-        for name in self.mounted:
-            if name == proc.target or name in skip:
-                continue
-            T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
-            if np.linalg.norm(T[:2, 3]) < r + part_shape(name).radius_m:
-                out.append(float(T[2, 3] + part_shape(name).height_m))
-        return out
-
-    def _supports(self, proc) -> list[str]:
-        """Parts of the CAD chain (besides the reference) whose top is the target's seat under its footprint:
-        gear3 rests on gear2. Without them in place the target cannot be mounted (bench seed 7104: gear2 missed,
-        gear3 let go 12 mm below its seat)."""
-        out = []
-        T_plate_goal = self.spec.T_base_part_mounted(proc.target)
-        r = part_shape(proc.target).radius_m
-        for name in self.spec.parts:
-            if name in (proc.target, proc.reference, "baseplate"):
-                continue
-            T = G.invert(T_plate_goal) @ self.spec.T_base_part_mounted(name)
-            if (np.linalg.norm(T[:2, 3]) < 0.5 * (r + part_shape(name).radius_m)
-                    and abs(T[2, 3] + part_shape(name).height_m) < 0.001):
-                out.append(name)
-        return out
-
-    def _contact_heights(self, proc, g: np.ndarray) -> tuple[float, ...]:
-        """Heights above the seat of the tops of mounted neighbours that overlap the target's footprint at the
-        goal (a mating gear's teeth): where the insertion may meet something besides its reference."""
-        return tuple(top for top in self._tops_near_goal(proc, skip=(proc.reference,)) if top > 0.0)
-
-    def _clear_height(self, proc) -> float:
-        """Height above the seat that clears the tops of the parts mounted near the goal (within the fingers'
-        reach), with the engage margin: the transport's end and the move onto the axis stay above it (shaft2 came
-        onto its axis 6 mm above the plate and hit gear1, 14 N, bench seed 7003)."""
-        return max([0.0, *self._tops_near_goal(proc, FINGER_REACH_M)]) + self.cfg.engage_margin_m
-
-    def _engage_height(self, proc, g: np.ndarray) -> float:
-        """How far above the seat the part first meets the reference (CAD of the reference near the goal axis)."""
-        v = part_vertices(proc.reference)
-        r = part_shape(proc.target).radius_m + 0.002
-        near = np.linalg.norm(v[:, :2] - g[:2, 3], axis=1) < r
-        top = float(v[near, 2].max()) if np.any(near) else g[2, 3]
-        return max(top - g[2, 3], 0.0) + self.cfg.engage_margin_m
-
-    # ------------------------------------------------------------------ one procedure
-    def run_procedure(self, i: int) -> ProcedureOutcome:
-        """Run procedure ``i``. After a failure what the camera sees decides: seated → mounted; knocked off but
-        standing on the table → picked again (up to ``retries``); else failed."""
-        proc = self.skill.procedures[i]
-        self.current = i
-        out = ProcedureOutcome(proc.target, proc.reference)
-        t0 = self.cell.t_s
-        self.monitor.new_log()
-        out.stops, out.force_trace = self.monitor.stops, self.monitor.trace
-        for attempt in range(1 + max(0, self.cfg.retries)):
-            self._avg: dict[str, PoseAverager] = {}  # all estimates of the reference and in-hand pose
-            self._grasp: np.ndarray | None = None  # the executed grasp's T_part_tcp
-            self._held_width: float | None = None
-            self._turn = 0.0  # the part's turn about its axis at the goal that the grasp needs (plan_grasp)
-            try:
-                if self.monitor.hit:
-                    raise ProcedureFailed(f"the arm is stopped in contact ({self.monitor.last_delta_n:.1f} N) "
-                                          "since an earlier stop: a person must clear it")
-                self._run(proc, out)
-                out.status, out.reason = "released", ""
-                break
-            except ProcedureFailed as e:
-                err = e
-            out.status, out.reason, out.collision = "failed", err.reason, out.collision or err.collision
-            if err.collision:
-                reaction = self._react()
-                out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
-            elif not self.monitor.hit:
-                reaction = self._let_go()
-                if reaction:
-                    out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
-            if self.monitor.hit:
-                break  # stopped in contact: nothing moves any more
-            T_seen = self._in_place_after(proc)
-            if T_seen is not None:
-                # what the camera sees decides: the part is seated, whatever happened after it seated
-                stop_phase = next((st.phase for st in out.stops if st.phase != "reaction"), "")
-                out.handled = (f"seated; contact during {stop_phase}, handled" if err.collision
-                               else f"seen in place after: {err.reason}")
-                log.info("%s %s", proc.target, out.handled)
-                out.status, out.insert_status = "released", f"{out.insert_status} (seen in place)"
-                self.placed[proc.target] = T_seen
-                break
-            if not (err.collision and attempt < self.cfg.retries and self._graspable(proc.target)):
-                break
-            log.info("%s: %s; seen standing on the table: picking it again", proc.target, err.reason)
-            out.retried.append(err.reason)
-        out.duration_s = self.cell.t_s - t0
-        out.summarise(self.robot.dt)
-        if out.status == "released":
-            out.reason = ""
-            self.mounted.append(proc.target)
-        return out
-
-    def pick(self, proc, seen: dict, g: np.ndarray):
-        """Grasp plan → hover → [re-observe] → descend → close → check the finger gap → lift. Returns the plan.
-
-        ``seen``: observed T_base_part (updated in place if O+ moved); ``g``: the goal T_ref_target."""
-        cfg, robot, servo = self.cfg, self.robot, self.servo
-        P, R = proc.target, proc.reference
-        part = self.spec.parts.get(P)
-        turn_step = 2 * math.pi / part.teeth if part is not None and part.teeth else math.radians(15.0)
-        hidden_ok = False  # seen from home where it was: the gripper at the pre-grasp pose hides it
-        for _attempt in range(4):
-            T_b_part = seen[P]
-            T_b_goal = seen[R] @ g
-            pts = self._scene_points()
-            plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal, self._mounted_near_goal(proc, T_b_goal, seen),
-                              robot, floor_m=surface_beside(R, g, P), scene_points=pts, turn_step_rad=turn_step)
-            if plan.reason:
-                raise ProcedureFailed(plan.reason)
-            log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "
-                      "%d scene points, turned at the goal by %.1f°", P, _attempt + 1,
-                      math.degrees(plan.yaw_changed_rad), 1e3 * plan.T_part_tcp[2, 3], 0 if pts is None else len(pts),
-                      math.degrees(plan.goal_turn_rad))
-            T_grasp = T_b_part @ plan.T_part_tcp
-            T_hover = T_grasp.copy()
-            T_hover[:3, 3] += cfg.hover_m * T_b_part[:3, 2]
-            self.monitor.set_phase("open")
-            self._open(plan.open_width_m, "opening before the approach")
-            self._event("approach")
-            self._check(servo.joint_move(T_hover, cfg.transfer_s), "approach")
-            if not cfg.closed_loop:
-                break
-            # from the estimate before the approach first (the open gripper hides part of it; the detector
-            # may miss it then), else detected afresh (it may have been moved)
-            again = self._observe([P], hints={P: T_b_part}, n=cfg.observe_n)
-            if P not in again:
-                again = self._observe([P], n=cfg.observe_n)
-            looked_home = False
-            if P not in again:
-                if hidden_ok:  # seen from home where it was: the gripper at the pre-grasp pose hides it
-                    log.info("%s hidden at the pre-grasp pose: grasping at the estimate from home", P)
-                    break
-                # hidden under the gripper, or moved (a person's hand took it away while the arm came: bench seed
-                # 7202, grasped where it had been): look from home, where the arm hides none of the work area
-                self._clear_view()
-                again = self._observe([P], n=cfg.observe_n)
-                if P not in again:
-                    raise ProcedureFailed(f"{P} not found by the camera after the approach (moved?)")
-                looked_home = True
-            T_new = self._on_table(P, self._upright(again[P].T_base_part, cfg.table_upright_deg))
-            if np.linalg.norm(T_new[:3, 3] - T_b_part[:3, 3]) >= cfg.reobserve_move_m:
-                seen[P] = T_new  # it moved (someone took it): plan the grasp again
-            elif looked_home:
-                hidden_ok = True  # where it was: back to the pre-grasp pose
-            else:
-                break
-        else:
-            raise ProcedureFailed(f"{P} kept moving before the grasp")
-        self._event("descend")
-        T_near = T_grasp.copy()
-        T_near[:3, 3] += cfg.final_m * T_b_part[:3, 2]
-        self._check(servo.line(T_near, cfg.descend_speed_m_s, settle_s=0.0), "descent to the grasp")
-        self._check(servo.line(T_grasp, cfg.final_speed_m_s), "descent to the grasp")
-        held = self._close(cfg.grip_force_n, plan.width_m)
-        gap = robot.finger_gap_m()
-        if not held or abs(gap - plan.width_m) > 0.006:
-            raise ProcedureFailed(f"grasp missed {P} (finger gap {gap * 1e3:.1f} mm, "
-                                  f"expected {plan.width_m * 1e3:.1f})")
-        servo.sync()
-        self._event("lift")
-        T_near = servo.T_cmd.copy()
-        T_near[:3, 3] += cfg.final_m * UP
-        self._check(servo.line(T_near, cfg.final_speed_m_s, settle_s=0.0), "lift")
-        self._check(servo.line(T_hover, cfg.descend_speed_m_s, settle_s=0.3), "lift")
-        return plan
-
-    def _run(self, proc, out: ProcedureOutcome) -> None:
-        cfg, servo = self.cfg, self.servo
-        P, R = proc.target, proc.reference
-        mark = lambda name: out.phases_s.__setitem__(name, round(self.cell.t_s, 3))  # noqa: E731
-        servo.sync()
-        targets = [q.target for q in self.skill.procedures]
-        for S in (R, *self._supports(proc)):
-            if S in targets and S not in self.mounted:
-                T_seen = self._seen_in_place(self.skill.procedures[targets.index(S)])
-                if T_seen is None:
-                    raise ProcedureFailed(f"its reference {R} was not assembled" if S == R
-                                          else f"{S}, which {P} rests on, was not assembled")
-                log.info("%s (failed earlier) is seen in place: going on", S)
-                self.mounted.append(S)
-                self.placed[S] = T_seen
-        if not self.monitor.rebase("observe"):  # empty gripper
-            self._check(COLLISION, "the first look")
-        self._event("observe")
-        labels = list(dict.fromkeys([P, R, "baseplate", *( [self.spec.parts[P].meshes_with]
-                                                             if self.spec.parts[P].meshes_with else [])]))
-        obs = self._observe(labels, n=cfg.observe_n)
-        if (P not in obs or R not in obs) and self._clear_view():
-            # the arm, hovering where it let the last part go, hid it (bench seed 7104: gear2 behind the open
-            # fingers, "not found"): look again with the arm at home, above the camera's view of the work area
-            obs.update(self._observe([k for k in labels if k not in obs], n=cfg.observe_n))
-        seen: dict[str, np.ndarray] = {}
-        if "baseplate" in obs:
-            self._seen_ref("baseplate", obs["baseplate"].T_base_part, seen)
-        for k, o in obs.items():
-            if k not in (P, "baseplate"):
-                seen[k] = self._seen_ref(k, o.T_base_part, seen, fuse=False)
-        if P not in obs:
-            raise ProcedureFailed(f"{P} not found by the camera")
-        # the part to pick stands on the table on its flat bottom: upright within table_upright_deg (a gear half
-        # hidden by the person's hand was estimated 10° tilted, bench seed 7205: grasped along that axis, a fingertip
-        # went into the table, 512 N)
-        seen[P] = self._on_table(P, self._upright(obs[P].T_base_part, self.cfg.table_upright_deg))
-        if R not in seen and R in self.placed:
-            # a reference this robot mounted, now mostly hidden by what went on it (a shaft under a gear): look
-            # again from where it was let go; failing that, that pose is the best knowledge there is
-            again = self._observe([R], hints={R: self.placed[R]}, n=cfg.observe_n)
-            seen[R] = self._seen_ref(R, again[R].T_base_part if R in again else self.placed[R], seen, fuse=False)
-            if R not in again:
-                log.info("%s not seen: using where it was let go", R)
-        if R not in seen:
-            raise ProcedureFailed(f"{R} not found by the camera")
-        g = self._goal(proc, seen[R], seen[P], seen)
-        # ---- grasp
-        mark("grasp")
-        plan = self.pick(proc, seen, g)
-        if plan.goal_turn_rad:
-            # the only finger lines clear at the pick need the part turned at the goal (whole tooth pitches for a
-            # gear): every later goal keeps that turn
-            self._turn = plan.goal_turn_rad
-            g = g @ G.make_T(G.rot_z(plan.goal_turn_rad), np.zeros(3))
-        if not self.monitor.rebase("transport"):  # the paper's reference: the force after the grasp
-            self._check(COLLISION, "lift")
-        mark("transport")
-        # ---- in-hand observation (closed loop) → T_target_tcp of Eq. (21)
-        T_tcp = servo.T_measured()
-        self._grasp = plan.T_part_tcp
-        self._held_width = plan.width_m  # the pads are on a part this wide until the release
-        T_P_tcp = self._jaw_centred(plan.T_part_tcp)  # until seen in the hand
-        T_b_ref = seen[R]
-        if cfg.closed_loop:
-            hint = {P: T_tcp @ G.invert(plan.T_part_tcp)}
-            inhand = self._observe(list(dict.fromkeys([P, R, "baseplate"])), hints=hint, n=cfg.observe_n)
-            if P in inhand:
-                T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, inhand[P].T_base_part))
-                out.slip_mm = 1e3 * float(np.linalg.norm(T_P_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
-            if "baseplate" in inhand:
-                self._seen_ref("baseplate", inhand["baseplate"].T_base_part, seen)
-            if R in inhand:
-                T_b_ref = seen[R] = self._seen_ref(R, inhand[R].T_base_part, seen)
-            g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)
-        # ---- DA-DMP plan from the observed relative pose to the goal, followed online
-        self._event("transport")
-        T_ref_part0 = G.invert(T_b_ref) @ T_tcp @ G.invert(T_P_tcp)
-        da = proc.dmp
-        da.plan(G.T_to_pq(T_ref_part0), G.T_to_pq(g))
-        dmp = da.dmp_
-        dmp.configure(start=G.T_to_pq(T_ref_part0), goal=G.T_to_pq(g))
-        h_eng = self._engage_height(proc, g)
-        h_pre = max(h_eng, self._clear_height(proc))  # the approach passes above the mounted neighbours
-        out.plan_t_s, out.plan_m = self._planned_tcp(dmp, g, T_b_ref, T_P_tcp, h_pre)
-        self._follow(dmp, g, T_b_ref, T_P_tcp, h_pre, out, proc, seen)
-        # ---- final approach: on the axis above the seat
-        mark("align")
-        self._event("align")
-        for speed in (cfg.approach_speed_m_s, 0.02) if cfg.closed_loop else (cfg.approach_speed_m_s,):
-            # onto the axis, h_pre above the seat; closed loop: once more, slowly, from fresh estimates
-            T_b_ref, T_P_tcp, g = self._refine(proc, T_b_ref, T_P_tcp, g, seen)
-            T_pre = T_b_ref @ g @ T_P_tcp
-            T_pre[:3, 3] += h_pre * T_b_ref[:3, 2]
-            self._check(servo.line(T_pre, speed), "alignment above the seat")
-        # ---- insertion
-        mark("insert")
-        self.belief = {"T_base_ref": T_b_ref, "T_part_tcp": T_P_tcp, "goal": g,  # what it acts on (diagnostics)
-                       "T_base_plate": seen.get("baseplate")}
-        self._event("insert")
-        self.monitor.set_phase("insert")
-        T_seat = T_b_ref @ g @ T_P_tcp
-        part = self.spec.parts.get(P)
-        yaw_search = math.pi / part.teeth if part is not None and part.meshes_with else None
-        h_contact, more = h_eng - cfg.engage_margin_m, self._contact_heights(proc, g)
-        # A gear is let go once its bore is on the shaft and its teeth are past every mate's top: pushing a
-        # gear down its last millimetres with the stiff arm gave 10-24 N contact spikes (3 of 24 procedures,
-        # measured); sliding down by its own weight it seats.
-        release_below = (min((h_contact, *more)) - cfg.gear_release_depth_m
-                         if P.startswith("gear") and cfg.gear_release_depth_m is not None else None)
-        res = insert(servo, self.monitor, T_seat, T_b_ref[:3, 2], (T_b_ref @ g)[:3, 3], cfg.insert, yaw_search,
-                     contact_height_m=h_contact, more_contacts_m=more, release_engaged_m=cfg.release_engaged_m,
-                     release_below_m=release_below)
-        out.insert_status = res.status
-        log.debug("insert: %s", res)
-        if res.status == COLLISION:
-            self._check(COLLISION, "insertion")
-        # ---- release and retreat
-        mark("release")
-        self._event("release")
-        servo.sync()
-        self.placed[P] = servo.T_cmd @ G.invert(T_P_tcp)
-        self._open(plan.release_width_m, "release")
-        self._held_width = None
-        servo.sync()
-        if not self.monitor.rebase("retreat"):
-            self._check(COLLISION, "release")
-        T_up = servo.T_cmd.copy()
-        T_up[:3, 3] += cfg.hover_m * T_b_ref[:3, 2]
-        self._check(servo.line(T_up, cfg.descend_speed_m_s), "retreat")
-        if not res.ok:
-            raise ProcedureFailed(f"insertion {res.status}: {res.depth_left_m * 1e3:.1f} mm above the seat")
-        if cfg.closed_loop and cfg.press_check and part is not None and part.teeth:
-            self._press_if_high(proc, T_b_ref @ g, seen, out)
-
-    def _press_if_high(self, proc, T_b_goal: np.ndarray, seen: dict, out: ProcedureOutcome) -> None:
-        """A gear let go on its shaft, seen high or tilted on its seat, is pushed down by the open fingertips on
-        either side of the shaft, along the finger line nearest to its lean that clears the mounted neighbours."""
-        cfg, robot, servo = self.cfg, self.robot, self.servo
-        P, R = proc.target, proc.reference
-        a = T_b_goal[:3, 2]
-        for attempt in range(cfg.press_tries):
-            obs = self._observe([P], hints={P: self.placed[P]}, n=cfg.observe_n)
-            if P not in obs:
-                return
-            rel = G.invert(T_b_goal) @ obs[P].T_base_part
-            high, tilt = float(rel[2, 3]), G.axis_tilt(rel[:3, :3], np.eye(3))
-            if high < cfg.press_above_m and tilt < math.radians(cfg.press_tilt_deg):
-                return
-            lean = rel[:2, 2]  # the second try turned by 90°
-            yaw = (math.atan2(lean[1], lean[0]) if np.linalg.norm(lean) > 1e-3 else 0.0) + 0.5 * math.pi * attempt
-            mounted = {k: v for k, v in self._mounted_near_goal(proc, T_b_goal, seen).items() if k not in (P, R)}
-            T_pt, width = plan_press(P, yaw, T_b_goal, mounted, robot)
-            if T_pt is None:
-                log.info("%s seen %.1f mm high, %.1f° tilted: no finger line to press it clears the neighbours",
-                         P, 1e3 * high, math.degrees(tilt))
-                return
-            log.info("%s seen %.1f mm high, %.1f° tilted on its seat: pressing it down (try %d)", P, 1e3 * high,
-                     math.degrees(tilt), attempt + 1)
-            self._event("press")
-            T_end = T_b_goal @ T_pt
-            start = max(high, 0.0) + part_shape(P).radius_m * math.sin(tilt) + 0.008
-            T_above, T_start = T_end.copy(), T_end.copy()
-            T_above[:3, 3] += (start + 0.03) * a
-            T_start[:3, 3] += start * a
-            self._open(width, "the move to press")
-            servo.sync()
-            self._check(servo.line(T_above, cfg.descend_speed_m_s), "the move to press")
-            self._check(servo.line(T_start, cfg.descend_speed_m_s), "the move to press")
-            if not self.monitor.rebase("press"):
-                self._check(COLLISION, "the move to press")
-            st, h_end = press_down(servo, self.monitor, T_end, a, start, cfg.press_force_n,
-                                   speed_m_s=cfg.insert.slow_speed_m_s)
-            out.insert_status += f", pressed ({st}, {1e3 * h_end:+.1f} mm)"
-            if st == COLLISION:
-                self._check(COLLISION, "pressing the gear home")
-            self.monitor.set_phase("retreat")  # no re-tare: the fingertips may still touch the gear
-            self._check(servo.line(T_above, cfg.descend_speed_m_s), "the retreat after pressing")
-
-    def _planned_tcp(self, dmp, g, T_b_ref, T_P_tcp, h_eng) -> tuple[np.ndarray, np.ndarray]:
-        """The transport as planned before it starts: the DMP's open-loop rollout mapped by Eq. (21) to TCP
-        positions in the base frame, held above the reference's top as :meth:`_follow` holds it. Returns (simulated
-        seconds, (K, 3) m); the online goal updates of the closed loop are not in it."""
-        T, Y = dmp.open_loop()
-        pos = np.empty((len(Y), 3))
-        for k, y in enumerate(Y):
-            T_ref_part = G.pq_to_T(y)
-            T_ref_part[2, 3] = max(T_ref_part[2, 3], g[2, 3] + h_eng)
-            pos[k] = (T_b_ref @ T_ref_part @ T_P_tcp)[:3, 3]
-        return self.cell.t_s + T, pos
-
-    def _follow(self, dmp, g, T_b_ref0, T_P_tcp0, h_eng, out, proc, seen) -> None:
-        """Step the DMP at the control rate; Eq. (21) maps each pose to the TCP; goal filtering online."""
-        cfg, servo, dt = self.cfg, self.servo, self.robot.dt
-        tau = dmp.tau_
-        g_cmd = g.copy()
-        next_obs = (1.0 - cfg.final_fraction) * tau
-        n_max = int((tau + cfg.max_dmp_extra_s) / dt)
-        for k in range(n_max):
-            t = (k + 1) * dt
-            y, _ = dmp.step(dt=dt)
-            T_ref_part = G.pq_to_T(y)
-            lat = np.linalg.norm(T_ref_part[:2, 3] - g_cmd[:2, 3])
-            # Keep the part above the reference's top until it is on the axis (the demo's insertion is
-            # replaced by the compliant one).
-            T_ref_part[2, 3] = max(T_ref_part[2, 3], g_cmd[2, 3] + h_eng)
-            T_cmd = T_b_ref0 @ T_ref_part @ T_P_tcp0  # Eq. (21)
-            self._check(servo.tick(T_cmd), "transport")
-            if cfg.closed_loop and t >= next_obs and t < tau:
-                next_obs = t + cfg.online_period_s
-                T_b_ref, T_P_tcp, g_new = self._refine(proc, T_b_ref0, T_P_tcp0, g_cmd, seen, n=1)
-                # The same end-effector pose in the frame the DMP runs in (Eq. 21 with the new estimates).
-                g_cmd_dmp = G.invert(T_b_ref0) @ T_b_ref @ g_new @ T_P_tcp @ G.invert(T_P_tcp0)
-                dmp.set_goal(G.T_to_pq(g_cmd_dmp))
-                g_cmd = g_cmd_dmp
-            if t >= tau and lat < 0.0005:
-                break
-
-    def _refine(self, proc, T_b_ref, T_P_tcp, g, seen, n: int | None = None):
-        """Closed loop: re-observe O+ (in the hand) and O⊥, return the updated (T_b_ref, T_P_tcp, goal)."""
-        if not self.cfg.closed_loop:
-            return T_b_ref, T_P_tcp, g
-        P, R = proc.target, proc.reference
-        T_tcp = self.servo.T_measured()
-        labels = list(dict.fromkeys([P, R, "baseplate"] + ([self.spec.parts[P].meshes_with]
-                                                            if self.spec.parts[P].meshes_with else [])))
-        obs = self._observe(labels, hints={P: T_tcp @ G.invert(T_P_tcp)}, n=n or self.cfg.observe_n)
-        if "baseplate" in obs:
-            self._seen_ref("baseplate", obs["baseplate"].T_base_part, seen)
-        if R in obs:
-            T_b_ref = seen[R] = self._seen_ref(R, obs[R].T_base_part, seen)
-        for k in labels[2:]:
-            if k in obs and k != "baseplate":
-                seen[k] = self._seen_ref(k, obs[k].T_base_part, seen)
-        if P in obs:
-            T_P_tcp = self._fuse("hand", self._in_hand(T_tcp, obs[P].T_base_part))
-        g = self._goal(proc, T_b_ref, T_tcp @ G.invert(T_P_tcp), seen)
-        return T_b_ref, T_P_tcp, g

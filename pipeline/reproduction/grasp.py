@@ -19,7 +19,8 @@ physical reason, using only the CAD models and the observed poses:
   and both the pick and the goal TCP poses have an IK solution; if no turn clears at the learned
   height, the grasp moves up the part in 3 mm steps (the fingertips then pass over the neighbour);
 * pick clearance: the opened fingers must also come down where the camera sees nothing standing beside the
-  part (distractors, other parts: clutter cases hit them at the descent, 40-127 N, bench seed 7100).
+  part (distractors, other parts: without it, fingers coming down in clutter hit them at 40-127 N;
+  tests/reproduction/test_grasp.py::test_open_fingers_come_down_where_the_camera_sees_nothing_standing).
 """
 
 from __future__ import annotations
@@ -37,9 +38,9 @@ from pipeline.product import CAD_DIR
 TIP_CLEARANCE_M = 0.002  # fingertips above the part's bottom face
 PAD_MARGIN_M = 0.003  # free space kept between a pad and a neighbouring part, sideways
 POINTS_MARGIN_M = 0.010  # … and between a finger or the palm and what the camera sees standing beside the part:
-# an object's edge gives few and blurred depth points (bench seed 7100: gear2's teeth 3 points in the finger's box,
-# 7 within 6 mm, 37 N when the finger came down on them; a 74 mm cylinder's rim 2 in the box, 4 within 6 mm, 13
-# within 10 mm, 96 N)
+# an object's edge gives few and blurred depth points (a gear's teeth beside the finger: 3 points in the finger's
+# box, 7 within 6 mm, 37 N when the finger came down on them; a 74 mm cylinder's rim 2 in the box, 4 within 6 mm,
+# 13 within 10 mm, 96 N; test_grasp.py::test_a_neighbours_sparse_edge_beside_the_finger_turns_the_finger_line)
 PAD_MARGIN_Z_M = 0.001  # and along the axis (the fingertips stop TIP_CLEARANCE_M above the seat's face)
 OPEN_MARGIN_M = 0.010  # pre-grasp opening beyond the part's width, per side (the part may be ~2 mm off)
 RELEASE_MARGIN_M = 0.004  # opening to release it at the goal, per side (next to mounted neighbours)
@@ -88,7 +89,8 @@ def _down_grasp(z_tcp: float, yaw: float) -> np.ndarray:
     All our parts are round about their axis: the learned grasp point's offset from the axis (the midpoint of
     the demonstrator's fingertips, 1-5 mm off in the demos) is not kept — the jaws centre a round part between
     the pads anyway, and off the axis along the pads the part would be held on a chord, where the executor,
-    when the fingers hide the part, would not know it (seed 7000: gear0 held 2.9 mm off, 11.6 N on the peg)."""
+    when the fingers hide the part, would not know it (a gear held 2.9 mm off its axis met its peg at 11.6 N;
+    test_grasp.py::test_fingertips_stay_above_the_plate_a_shaft_goes_into_and_the_tcp_is_on_the_axis)."""
     y = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     z = np.array([0.0, 0.0, -1.0])
     R = np.column_stack([np.cross(y, z), y, z])
@@ -168,7 +170,7 @@ def _free_of_points(T_part_tcp, width_m, robot_spec, pts_part: np.ndarray | None
     side = (np.abs(X[:, 1]) > 0.5 * width_m + 0.002) & (np.abs(X[:, 1]) < 0.5 * width_m + FINGER_OUT_M + m)
     along = np.abs(X[:, 0]) < FINGER_HALF_WIDTH_M + m
     # the palm the fingers hang from: 60 × 180 mm, from 50 to 130 mm above the TCP (assets/robots/ur5_2f140.urdf);
-    # a 79 mm box 7 cm beside a gear was hit by it (bench seed 7100, 40 N)
+    # a 79 mm box 7 cm beside a gear was hit by it at 40 N
     palm = ((X[:, 2] < -PALM_BELOW_TCP_M[0] + m) & (X[:, 2] > -PALM_BELOW_TCP_M[1])
             & (np.abs(X[:, 0]) < PALM_HALF_M[0] + m) & (np.abs(X[:, 1]) < PALM_HALF_M[1] + m))
     return int(np.count_nonzero(up & side & along)) < min_points and int(np.count_nonzero(palm)) < min_points
@@ -186,9 +188,10 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
 
     ``turn_step_rad``: the part may be put at the goal turned about its axis by whole multiples of this (a gear's
     tooth pitch; a shaft's any): where no finger line is clear both at the pick (the camera's points) and at the
-    goal (the mounted parts), a line clear at the pick is tried with the goal turned by ±1, ±2, … steps (bench
-    seed 7202: gear1 beside shaft2 and gear3 on the table, the six lines gear0 and shaft1 left free at the goal all
-    ran into them). The plan's ``goal_turn_rad`` says by how much; T_goal_tcp is then T_goal @ Rz(turn) @ T_pt."""
+    goal (the mounted parts), a line clear at the pick is tried with the goal turned by ±1, ±2, … steps (a gear
+    between two parts on the table, where every line its mounted neighbours left free at the goal ran into them;
+    tests/reproduction/test_grasp.py::test_a_part_turned_at_the_goal_when_no_finger_line_is_clear_at_both_ends).
+    The plan's ``goal_turn_rad`` says by how much; T_goal_tcp is then T_goal @ Rz(turn) @ T_pt."""
     shape = part_shape(target)
     spec = robot.spec
     width = 2.0 * shape.radius_m

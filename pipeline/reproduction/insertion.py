@@ -67,18 +67,19 @@ class InsertConfig:
     yaw_speed_rad_s: float = 0.12
     # A part landing flat beside the entry (further off than the ~2 mm the two 1 mm chamfers capture) is found by an
     # Archimedean spiral out to spiral_radius_m, spiral_turns turns (pitch 1 mm) in spiral_s: gears landed 3.9 mm off
-    # on a mounted shaft's top (a lean the camera underestimates; bench seeds 7001/7003/7101); 1.5 mm did not reach.
+    # on a mounted shaft's top (a lean the camera underestimates), where 1.5 mm did not reach
+    # (tests/reproduction/test_executor.py::test_shaft_landing_beside_its_hole_finds_it_by_the_spiral_search).
     spiral_radius_m: float = 0.004
     spiral_turns: float = 4.0
     spiral_s: float = 8.0
     spiral_found_m: float = 0.0005  # the part went this far down during the spiral: found, the spiral stops there
-    # The fine spiral (session 4's: 3 turns in 4 s, compliant, search push) for a part stuck in the entry's chamfer, or
-    # after the wide one found the entry (a wide one there dragged a shaft 1.9 mm into its hole: stuck, seed 7000)
+    # The fine spiral (3 turns in 4 s, compliant, search push) for a part stuck in the entry's chamfer, or after the
+    # wide one found the entry: a wide one there dragged a shaft 1.9 mm into its hole and wedged it.
     fine_spiral_radius_m: float = 0.0015
     fine_spiral_turns: float = 3.0
     fine_spiral_s: float = 4.0
     spiral_push_n: float = 1.0  # light while sliding over a face: at 2 N the face's friction turned a held gear 6°
-    # about the pads' line (bench seed 7001)
+    # about the pads' line
     timeout_s: float = 30.0  # a tooth-phase search (~3 s), a wide (8 s) and a fine (4 s) spiral fit in it
     press_s: float = 0.3  # hold the push this long once seated
     seat_still_s: float = 0.15  # pressing without progress this long at the seat: seated

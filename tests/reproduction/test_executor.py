@@ -10,7 +10,9 @@ import pytest
 from gt_helpers import GroundTruthObserver, synthetic_skill
 
 from pipeline import geometry as G
+from pipeline.reproduction.belief import Belief
 from pipeline.reproduction.executor import ExecConfig, Executor, ProcedureOutcome
+from pipeline.reproduction.goal import clear_height, engage_height, supports
 from pipeline.reproduction.scenarios import allow_sleep
 from pipeline.scoring import score_procedure
 from pipeline.sim.camera import CameraConfig
@@ -47,7 +49,9 @@ def test_grasp_and_lift(cell):
     proc = ex.skill.procedures[0]
     seen = {k: o.T_base_part for k, o in ex.observer.observe(["shaft1", "baseplate"]).items()}
     ex.current = 0
-    plan = ex.pick(proc, seen, proc.goal_pose)
+    b = Belief("shaft1", T_base_ref=seen["baseplate"], goal=proc.goal_pose, seen=seen)
+    plan = ex.pick(proc, b)
+    np.testing.assert_allclose(b.T_part_tcp, plan.T_part_tcp)  # the belief holds the grasp as executed
     assert plan.width_m == pytest.approx(0.012, abs=5e-4)
     T_part = cell.T_world("shaft1")
     assert T_part[2, 3] > 0.09  # lifted ~10 cm
@@ -98,7 +102,7 @@ def test_learned_goal_read_high_along_the_axis_is_refined_to_the_cad_seat(cell):
     seen = {k: o.T_base_part for k, o in ex.observer.observe(["shaft1", "baseplate"]).items()}
     for shift, snapped in (([0.001, 0.0, 0.0098], True), ([0.0, 0.0, 0.015], False), ([0.005, 0.0, 0.0], False)):
         proc.goal_pose = nom @ G.make_T(G.rot_z(0.3), shift)
-        g = ex._goal(proc, seen["baseplate"], seen["shaft1"], seen)
+        g = ex._goal(proc, Belief("shaft1", T_base_ref=seen["baseplate"], goal=proc.goal_pose, seen=seen))
         err = np.linalg.norm(g[:3, 3] - nom[:3, 3])
         assert (err < 1e-9) == snapped, (shift, err)
 
@@ -215,11 +219,12 @@ def test_approach_height_clears_the_mounted_neighbours(cell):
     above gear1's top, not at its own engage height 6 mm above the plate (bench seed 7003: 14 N)."""
     ex = Executor(cell, GroundTruthObserver(cell), synthetic_skill(["shaft2"]), ExecConfig())
     proc = ex.skill.procedures[0]
-    assert ex._clear_height(proc) == pytest.approx(ex.cfg.engage_margin_m)  # nothing mounted yet
-    ex.mounted = ["gear0", "shaft1", "gear1"]
+    margin = ex.cfg.engage_margin_m
+    assert clear_height(ex.spec, proc, [], margin) == pytest.approx(margin)  # nothing mounted yet
+    mounted = ["gear0", "shaft1", "gear1"]
     # gear1's top: plate top (12 mm) + 10 mm; shaft2's seat: 2 mm above the plate's bottom → 20 mm above the seat
-    assert ex._clear_height(proc) == pytest.approx(0.020 + ex.cfg.engage_margin_m, abs=1e-4)
-    assert ex._clear_height(proc) > ex._engage_height(proc, proc.goal_pose)
+    assert clear_height(ex.spec, proc, mounted, margin) == pytest.approx(0.020 + margin, abs=1e-4)
+    assert clear_height(ex.spec, proc, mounted, margin) > engage_height(proc, proc.goal_pose, margin)
 
 
 def test_gear_onto_a_mounted_shaft_read_high_seats():
@@ -237,8 +242,8 @@ def test_a_gear_whose_support_failed_is_not_attempted(cell):
     fails before any motion, naming gear2 (bench seed 7104: gear3 was let go 12 mm below its seat)."""
     ex = Executor(cell, GroundTruthObserver(cell), synthetic_skill(["gear2", "gear3"]), ExecConfig())
     proc = ex.skill.procedures[1]
-    assert ex._supports(proc) == ["gear2"]
-    assert ex._supports(ex.skill.procedures[0]) == []  # gear2 rests on the plate, which is no procedure's target
+    assert supports(ex.spec, proc) == ["gear2"]
+    assert supports(ex.spec, ex.skill.procedures[0]) == []  # gear2 rests on the plate, no procedure's target
     ex.mounted = ["shaft2"]
     out = ex.run_procedure(1)
     assert out.status == "failed" and "gear2, which gear3 rests on," in out.reason, out
@@ -346,10 +351,11 @@ def test_the_goal_keeps_the_turn_the_grasp_needs(cell):
     seen["baseplate"] = T_b_plate
     T_b_ref = seen[proc.reference]  # gear1's reference: shaft1
     T_b_part = G.make_T(G.rot_z(0.7), [0.4, 0.25, 0.0])
-    g0 = ex._goal(proc, T_b_ref, T_b_part, seen)
+    b = Belief("gear1", T_base_ref=T_b_ref, goal=proc.goal_pose, seen={**seen, "gear1": T_b_part})
+    g0 = ex._goal(proc, b)
     pitch = 2 * math.pi / ex.spec.parts["gear1"].teeth
-    ex._turn = 3 * pitch
-    g3 = ex._goal(proc, T_b_ref, T_b_part, seen)
+    b.turn_rad = 3 * pitch
+    g3 = ex._goal(proc, b)
     np.testing.assert_allclose(g3[:3, 3], g0[:3, 3])
     turn = math.atan2(*(g0[:3, :3].T @ g3[:3, :3])[[1, 0], 0])
     assert turn == pytest.approx(3 * pitch, abs=1e-9)

@@ -4,17 +4,27 @@
 
 ``refactor_outcomes.json`` beside this file holds, per case and procedure, what ``run_execute`` reported
 (success, errors, peak force, duration, insertion status, the trace's length and the planned transport's end)
-with the executor as it was before the phases of Algorithm 2 were split out of ``Executor._run``. The
-simulation is deterministic, so a pure reorganisation gives the same numbers to the last digit; the test
-allows 1e-6 (mm, °, N, s) and compares booleans and strings exactly. A change of behaviour that is meant
-must record the fixture again and say why in its commit.
+with the executor as it was before the phases of Algorithm 2 were split out of ``Executor._run`` (commit
+4d4a5be). The simulation is deterministic on one machine, so there a pure reorganisation gives the same
+numbers to the last digit: with ``REFACTOR_EXACT=1``, run on the machine the fixture was recorded on (its
+``_machine`` entry: CPU model, SIMD flags, numpy and pybullet versions), the test allows 1e-6 (mm, °, N, s).
+Elsewhere the contact solver rounds differently and the simulation drifts apart: the same fixture
+recorded on two machines differed by up to 0.23 mm in position, 0.14° in tilt,
+2.7 N in peak force and 1.7 s in duration, with every success, reason, status and reaction the same. So by
+default the floats are held to ``ACROSS_MACHINES`` and the strings and booleans stay exact. A change of
+behaviour that is meant must record the fixture again and say why in
+its commit.
 
-The first case runs in ``make test`` (about 40 s); all of them under ``-m slow``.
+The first case runs in ``make test`` (about 35 s); all of them under ``-m slow`` (3.5 min):
+
+    REFACTOR_EXACT=1 .venv/bin/python -m pytest -m "slow or not slow" tests/reproduction/test_refactor_keeps_outcomes.py
 """
 
 from __future__ import annotations
 
 import json
+import os
+import platform
 import sys
 import tempfile
 from pathlib import Path
@@ -39,6 +49,9 @@ CASES = {
 }
 FLOATS = ("position_error_mm", "tilt_error_deg", "lateral_mm", "height_mm", "peak_force_n", "duration_s",
           "slip_mm", "n_readings", "plan_end_m")
+# cross-machine tolerance per float: about twice the drift between two machines (see the module docstring)
+ACROSS_MACHINES = {"position_error_mm": 0.5, "tilt_error_deg": 0.3, "lateral_mm": 0.5, "height_mm": 0.1,
+                   "peak_force_n": 6.0, "duration_s": 4.0, "slip_mm": 0.2, "n_readings": 500, "plan_end_m": 1e-3}
 EXACT = ("target", "reference", "success", "collision", "reason", "insert_status", "reaction", "handled",
          "n_stops")
 
@@ -68,7 +81,24 @@ def run_outcomes(name: str) -> list[dict]:
         return rows
 
 
-def _assert_same(name: str, got: list[dict], want: list[dict]) -> None:
+def machine() -> dict:
+    """What decides floating-point rounding in the simulation: CPU model and SIMD flags, numpy, pybullet."""
+    import numpy
+    import pybullet
+
+    cpu, flags = platform.processor(), ""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+        cpu = next(ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name"))
+        have = next(ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags"))
+        flags = " ".join(f for f in ("sse4_2", "avx", "avx2", "fma", "avx512f") if f in have)
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "simd": flags, "machine": platform.machine(), "numpy": numpy.__version__,
+            "pybullet": getattr(pybullet, "__version__", "") or str(pybullet.getAPIVersion())}
+
+
+def _assert_same(name: str, got: list[dict], want: list[dict], same_machine: bool = True) -> None:
     assert len(got) == len(want), name
     for g, w in zip(got, want):
         where = f"{name}, {w['target']}"
@@ -78,17 +108,19 @@ def _assert_same(name: str, got: list[dict], want: list[dict]) -> None:
             if w[key] is None:
                 assert g[key] is None, f"{where}: {key} {g[key]!r}, recorded None"
             else:
-                np.testing.assert_allclose(g[key], w[key], rtol=0, atol=1e-6, err_msg=f"{where}: {key}")
+                atol = 1e-6 if same_machine else ACROSS_MACHINES[key]
+                np.testing.assert_allclose(g[key], w[key], rtol=0, atol=atol, err_msg=f"{where}: {key}")
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=() if k == 0 else pytest.mark.slow)
                                   for k, n in enumerate(CASES)])
 def test_execute_outcomes_match_the_recorded_ones(name):
-    _assert_same(name, run_outcomes(name), json.loads(FIXTURE.read_text())[name])
+    fixture = json.loads(FIXTURE.read_text())
+    _assert_same(name, run_outcomes(name), fixture[name], same_machine=os.environ.get("REFACTOR_EXACT") == "1")
 
 
 if __name__ == "__main__":
     if "--write" not in sys.argv:
         sys.exit("usage: test_refactor_keeps_outcomes.py --write   (records refactor_outcomes.json again)")
-    FIXTURE.write_text(json.dumps({n: run_outcomes(n) for n in CASES}, indent=1) + "\n")
+    FIXTURE.write_text(json.dumps({"_machine": machine(), **{n: run_outcomes(n) for n in CASES}}, indent=1) + "\n")
     print(f"wrote {FIXTURE}")
