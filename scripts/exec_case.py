@@ -98,23 +98,23 @@ def main() -> None:
             T_wb = ex.robot.T_world_base
             T_b_ref = G.invert(T_wb) @ cell.T_world(proc.reference)
             T_tcp_part = G.invert(ex.robot.T_world_tcp()) @ cell.T_world(proc.target)
-            e_ref = 1e3 * (b["T_base_ref"][:3, 3] - T_b_ref[:3, 3])
-            e_hand = 1e3 * (G.invert(b["T_part_tcp"])[:3, 3] - T_tcp_part[:3, 3])
+            e_ref = 1e3 * (b.T_base_ref[:3, 3] - T_b_ref[:3, 3])
+            e_hand = 1e3 * (G.invert(b.T_part_tcp)[:3, 3] - T_tcp_part[:3, 3])
             top = np.array([0.0, 0.0, part_shape(proc.reference).height_m, 1.0])  # the reference's top on its axis
-            e_top = 1e3 * (b["T_base_ref"] @ top - T_b_ref @ top)[:3]
-            tilt = np.degrees(G.axis_tilt(b["T_base_ref"][:3, :3], T_b_ref[:3, :3]))
+            e_top = 1e3 * (b.T_base_ref @ top - T_b_ref @ top)[:3]
+            tilt = np.degrees(G.axis_tilt(b.T_base_ref[:3, :3], T_b_ref[:3, :3]))
             lean = np.degrees(G.axis_tilt(T_b_ref[:3, :3], (G.invert(T_wb) @ cell.T_world("baseplate"))[:3, :3]))
             print(f"    at insert: reference error (base) {np.round(e_ref, 1)} mm, at its top {np.round(e_top, 1)} mm, "
                   f"tilt {tilt:.1f}° (true lean {lean:.1f}°); part in hand error (tcp) {np.round(e_hand, 1)} mm",
                   flush=True)
-            if b.get("T_base_plate") is not None and proc.reference != "baseplate":
+            if b.T_base_plate is not None and proc.reference != "baseplate":
                 T_b_plate = G.invert(T_wb) @ cell.T_world("baseplate")
                 M = executor.spec.T_base_part_mounted(proc.reference)
-                e_place = 1e3 * (b["T_base_plate"] @ M - T_b_plate @ M)[:3, 3]
-                R = b["T_base_plate"][:3, :3].T @ T_b_plate[:3, :3]
+                e_place = 1e3 * (b.T_base_plate @ M - T_b_plate @ M)[:3, 3]
+                R = b.T_base_plate[:3, :3].T @ T_b_plate[:3, :3]
                 print(f"    baseplate belief: error at {proc.reference}'s CAD place {np.round(e_place, 1)} mm, "
                       f"yaw {np.degrees(np.arctan2(R[1, 0], R[0, 0])):+.2f}°, "
-                      f"tilt {np.degrees(G.axis_tilt(b['T_base_plate'][:3, :3], T_b_plate[:3, :3])):.2f}°", flush=True)
+                      f"tilt {np.degrees(G.axis_tilt(b.T_base_plate[:3, :3], T_b_plate[:3, :3])):.2f}°", flush=True)
 
     ex.events = Diag()
     for i, proc in enumerate(skill.procedures):
