@@ -2,7 +2,7 @@
 
 import time
 
-from pipeline.bench.speed import STAGES, _profiled, rows
+from pipeline.bench.speed import STAGES, _profiled, rows, verdicts
 
 
 def _slow_part():
@@ -28,3 +28,12 @@ def test_table_gives_each_stage_its_ratio_and_the_heaviest_function_below_it():
     headers, table = rows({"stages": stages})
     assert [r[0] for r in table] == list(STAGES) and all(r[3] == "2.00" for r in table)
     assert all(r[-1].startswith("render (camera.py:9) 60 s") for r in table)
+
+
+def test_the_targets_are_judged_from_the_measured_ratios_and_rate():
+    def result(ratio, fps):
+        return {"stages": {s: {"wall_s": 100.0 * ratio, "content_s": 100.0, "ratio": ratio, "fps": fps, "cases": 3,
+                               "top": []} for s in STAGES}}
+    assert [v[3] for v in verdicts(result(1.4, 31.0))] == ["yes", "yes", "yes"]
+    assert [v[3] for v in verdicts(result(1.6, 29.0))] == ["no", "no", "no"]
+    assert [v[0] for v in verdicts(result(1.0, 30.0))] == ["record", "replay", "execute"]

@@ -91,3 +91,25 @@ def rows(result: dict) -> tuple[list[str], list[list]]:
         out.append([name, f"{s['wall_s']:.1f}", f"{s['content_s']:.1f}",
                     f"{s['ratio']:.2f}" if s["ratio"] is not None else "-", note, slowest[:70]])
     return ["stage", "wall s", "content s", "wall/content", "note", "top function below the stage"], out
+
+
+def verdicts(result: dict) -> list[list[str]]:
+    """The speed targets: record ≤ 1.5x real time, replay ≥ 30 frames/s (seven parts, alone), closed-loop
+    execution ≤ 1.5x its simulated time (over the run's cases together), ``make demo``'s stages together."""
+    st = result["stages"]
+    rec, rep, ex = st["record"], st["replay"], st["execute"]
+    yes = lambda ok: "yes" if ok else "no"  # noqa: E731
+    return [["record", "≤ 1.5x real time", f"{rec['ratio']:.2f}x", yes(rec["ratio"] <= 1.5)],
+            ["replay", "≥ 30 frames/s", f"{rep['fps']:.1f} frames/s", yes(rep["fps"] >= 30.0)],
+            ["execute", "≤ 1.5x simulated time", f"{ex['ratio']:.2f}x ({ex['cases']} cases)", yes(ex["ratio"] <= 1.5)]]
+
+
+def notes(result: dict) -> list[str]:
+    ex = result["stages"]["execute"]
+    top = {t["function"].split(" (")[0]: t for t in ex["top"]}
+    step = next((t for name, t in top.items() if "stepSimulation" in name), None)
+    if step is None:
+        return []
+    ms = 1e3 * step["cumulative_s"] / step["calls"]
+    return [f"In execution the physics step itself (pybullet.stepSimulation, {step['calls']} calls) took "
+            f"{step['cumulative_s']:.0f} s of {ex['wall_s']:.0f} s, {ms:.1f} ms a step."]
