@@ -2,7 +2,11 @@
 
 import time
 
-from pipeline.bench.speed import STAGES, _profiled, rows, verdicts
+import numpy as np
+import pytest
+
+from pipeline.bench.speed import STAGES, _profiled, notes, robot_motion, rows, verdicts
+from pipeline.io.execution_trace import ProcedureTrace
 
 
 def _slow_part():
@@ -37,3 +41,19 @@ def test_the_targets_are_judged_from_the_measured_ratios_and_rate():
     assert [v[3] for v in verdicts(result(1.4, 31.0))] == ["yes", "yes", "yes"]
     assert [v[3] for v in verdicts(result(1.6, 29.0))] == ["no", "no", "no"]
     assert [v[0] for v in verdicts(result(1.0, 30.0))] == ["record", "replay", "execute"]
+
+
+def test_the_robots_motion_is_its_tcp_path_against_a_ur5_at_tool_speed(tmp_path):
+    """A procedure that goes 0.5 m out and back in 10 s, of which 4 s in transport: 1 m of path, 4 s at 0.25 m/s."""
+    t = np.linspace(0.0, 10.0, 1001)
+    x = np.where(t < 5.0, t / 5.0, 2.0 - t / 5.0) * 0.5
+    tcp = np.stack([x, np.zeros_like(x), np.full_like(x, 0.3)], axis=1)
+    phase = np.where((t >= 3.0) & (t < 7.0), "transport", "insert")
+    ProcedureTrace(t, np.zeros_like(t), phase, 10.0, tcp_t_s=t, tcp_m=tcp).save(tmp_path / "seed1_1_gear0.npz")
+    m = robot_motion([tmp_path / "seed1_1_gear0.npz"])
+    assert m["path_m"] == pytest.approx(1.0, abs=1e-3) and m["ur5_s"] == pytest.approx(4.0, abs=0.01)
+    assert m["sim_s"] == pytest.approx(10.0)
+    assert m["phase_s"]["transport"] == pytest.approx(4.0, abs=0.02)
+    assert m["phase_s"]["insert"] == pytest.approx(6.0, abs=0.02)
+    result = {"stages": {"execute": {"motion": m, "top": [], "wall_s": 20.0}}}
+    assert "1.0 m of TCP path" in notes(result)[0] and "in 4 s" in notes(result)[0]

@@ -19,10 +19,13 @@ import pstats
 import time
 from pathlib import Path
 
+import numpy as np
+
 from pipeline.bench.options import value
 from pipeline.product import ROOT
 
 OUT = ROOT / "runs" / "bench_cache" / "speed"
+UR5_TOOL_SPEED_M_S = 0.25  # the tool speed a UR5 program commonly moves at: the yardstick of the motion time
 SETTLE_S = 1.0  # batch.run_case settles every attempted procedure for this long before scoring it
 STAGES = ("record", "replay", "learn", "execute")
 
@@ -73,11 +76,41 @@ def run(seed: int = 0) -> dict:
     sim_s = sum(p.duration_s for p in attempted) + SETTLE_S * len(attempted)
     stages["execute"] = {"wall_s": wall, "content_s": sim_s, "cases": n_cases,
                          "wall_s_per_case": [round(c.wall_s, 2) for c in report.cases],
-                         "success_rate": report.success_rate, "top": prof}
+                         "success_rate": report.success_rate, "top": prof,
+                         "motion": robot_motion(sorted((OUT / "exec" / "traces").glob("*.npz")))}
     for s in stages.values():
         s["ratio"] = s["wall_s"] / s["content_s"] if s["content_s"] > 0 else None
     return {"demo_seed": 451 + seed, "demo_seconds": demo_s, "stages": stages,
             "total_wall_s": sum(s["wall_s"] for s in stages.values())}
+
+
+def robot_motion(paths: list[Path]) -> dict:
+    """How long the executions took in simulated time against how far the TCP went, from ``execute``'s traces.
+
+    Per procedure (one trace each): ``sim_s`` (first to last F/T reading), ``path_m`` (the TCP's path, forward
+    kinematics at each reading), ``ur5_s`` = path / ``UR5_TOOL_SPEED_M_S``, and ``phase_s`` (simulated seconds in
+    each phase of the force watch). Totals over all of them, with ``phase_s`` summed."""
+    from pipeline.io.execution_trace import ProcedureTrace
+
+    per, phases = [], {}
+    for path in paths:
+        tr = ProcedureTrace.load(path)
+        if tr.tcp_m is None or len(tr.t_s) < 2:
+            continue
+        dt = np.diff(tr.t_s)
+        ph: dict[str, float] = {}
+        for name, d in zip(tr.phase[:-1], dt):
+            ph[str(name)] = ph.get(str(name), 0.0) + float(d)
+        for k, v in ph.items():
+            phases[k] = phases.get(k, 0.0) + v
+        length = float(np.linalg.norm(np.diff(tr.tcp_m, axis=0), axis=1).sum())
+        per.append({"procedure": path.stem, "sim_s": round(float(tr.t_s[-1] - tr.t_s[0]), 3),
+                    "path_m": round(length, 4), "ur5_s": round(length / UR5_TOOL_SPEED_M_S, 3),
+                    "phase_s": {k: round(v, 3) for k, v in sorted(ph.items(), key=lambda kv: -kv[1])}})
+    return {"tool_speed_m_s": UR5_TOOL_SPEED_M_S, "procedures": per,
+            "sim_s": round(sum(q["sim_s"] for q in per), 3), "path_m": round(sum(q["path_m"] for q in per), 4),
+            "ur5_s": round(sum(q["ur5_s"] for q in per), 3),
+            "phase_s": {k: round(v, 3) for k, v in sorted(phases.items(), key=lambda kv: -kv[1])}}
 
 
 def rows(result: dict) -> tuple[list[str], list[list]]:
@@ -106,10 +139,16 @@ def verdicts(result: dict) -> list[list[str]]:
 
 def notes(result: dict) -> list[str]:
     ex = result["stages"]["execute"]
-    top = {t["function"].split(" (")[0]: t for t in ex["top"]}
-    step = next((t for name, t in top.items() if "stepSimulation" in name), None)
-    if step is None:
-        return []
-    ms = 1e3 * step["cumulative_s"] / step["calls"]
-    return [f"In execution the physics step itself (pybullet.stepSimulation, {step['calls']} calls) took "
-            f"{step['cumulative_s']:.0f} s of {ex['wall_s']:.0f} s, {ms:.1f} ms a step."]
+    out = []
+    m = ex.get("motion")
+    if m and m["procedures"]:
+        most = ", ".join(f"{k} {v:.0f} s" for k, v in list(m["phase_s"].items())[:4])
+        out.append(f"The robot's motion: {len(m['procedures'])} procedures took {m['sim_s']:.0f} s of simulated time "
+                   f"for {m['path_m']:.1f} m of TCP path, which a UR5 at {m['tool_speed_m_s']} m/s covers in "
+                   f"{m['ur5_s']:.0f} s; the most simulated time went to {most}.")
+    step = next((t for t in ex["top"] if "stepSimulation" in t["function"]), None)
+    if step is not None:
+        ms = 1e3 * step["cumulative_s"] / step["calls"]
+        out.append(f"In execution the physics step itself (pybullet.stepSimulation, {step['calls']} calls) took "
+                   f"{step['cumulative_s']:.0f} s of {ex['wall_s']:.0f} s, {ms:.1f} ms a step.")
+    return out
