@@ -13,13 +13,13 @@ is generated: the same JSON gives the same bytes.
 from __future__ import annotations
 
 import importlib
-import json
 from pathlib import Path
 
 from pipeline.bench import IMPLEMENTED
 from pipeline.bench.options import OPTIONS, find
 from pipeline.errors import UserError
 from pipeline.io.atomic import atomic_write_text
+from pipeline.io.jsonfile import read_json
 from pipeline.report import table
 
 HEADER = """# Results
@@ -44,10 +44,7 @@ def _command(name: str, path: Path, result: dict) -> str:
 
 
 def _section(path: Path, shown: Path) -> str:
-    try:
-        result = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise UserError(f"{path} is not readable JSON: {e}") from None
+    result = read_json(path)
     name = result.get("bench") if isinstance(result, dict) else None
     if name not in IMPLEMENTED:
         raise UserError(f"{path}: no known bench name in its 'bench' field ({name!r})")

@@ -14,7 +14,6 @@ are pq = (x, y, z, qw, qx, qy, qz) of O+ in O⊥'s frame.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from pipeline.errors import UserError
 from pipeline.imitation.da_dmp import DADMP
 from pipeline.imitation.dmp import CartesianDMP, DMPParams
 from pipeline.io.atomic import atomic_write_json
+from pipeline.io.jsonfile import read_json
 from pipeline.product import PART_NAMES
 
 SKILL_VERSION = 1
@@ -130,10 +130,7 @@ def load_skill(path: str | Path) -> Skill:
         path = path / "skill.json"
     if not path.is_file():
         raise UserError(f"no skill file at {path} (run `python cli.py learn DEMO_DIR --out DIR` first)")
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise UserError(f"{path} is not a readable skill file: {e}") from None
+    d = read_json(path, what="a readable skill file")
     if not isinstance(d, dict) or d.get("version") != SKILL_VERSION:
         got = d.get("version") if isinstance(d, dict) else None
         raise UserError(f"{path}: skill version {got!r}, this code reads version {SKILL_VERSION}")

@@ -58,13 +58,6 @@ class Belief:
         """Eq. (21): the TCP pose that puts O+ at ``T_ref_part``, T_base_ref · T_ref_part · T_part_tcp."""
         return self.T_base_ref @ T_ref_part @ self.T_part_tcp
 
-    def __getitem__(self, key: str):
-        """``belief["T_base_ref"]``: the older mapping access (scripts/exec_case.py's diagnostics)."""
-        return getattr(self, key)
-
-    def get(self, key: str, default=None):
-        return getattr(self, key, default)
-
 
 def on_table(T_base_part: np.ndarray, radius_m: float, points: np.ndarray | None) -> np.ndarray:
     """An upright part standing on the table is not below it: its bottom (its frame's origin) is raised to the

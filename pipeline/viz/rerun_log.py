@@ -35,7 +35,6 @@ without them the recording holds what execute.json and the force plots hold, and
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -48,6 +47,7 @@ from pipeline.errors import UserError
 from pipeline.imitation.segmentation import KineticEnergyConfig, energy_features
 from pipeline.imitation.skill import Skill, load_skill
 from pipeline.io.execution_trace import TRACES_DIR, ProcedureTrace, trace_name
+from pipeline.io.jsonfile import read_json
 from pipeline.io.recording import Recording
 from pipeline.io.representation import Representation
 from pipeline.product import load_assembly
@@ -259,10 +259,7 @@ def _load_execute_json(exec_dir: Path) -> dict:
     path = Path(exec_dir) / "execute.json"
     if not path.is_file():
         raise UserError(f"{exec_dir} has no execute.json (run `python cli.py execute SKILL_DIR --out DIR` first)")
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise UserError(f"{path} is not readable JSON: {e}") from None
+    d = read_json(path)
     if not isinstance(d, dict) or not isinstance(d.get("cases"), list):
         raise UserError(f"{path} has no list of cases")
     return d

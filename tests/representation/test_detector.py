@@ -197,7 +197,7 @@ def test_onnxruntime_backend_gives_the_torch_detections(tmp_path):
     a, b = ort_det.detect(img, score_thr=0.0), torch_det.detect(img, score_thr=0.0)
     assert len(a) == len(b) > 0 and [d.label for d in a[:20]] == [d.label for d in b[:20]]
     assert_allclose(np.stack([d.box for d in a[:20]]), np.stack([d.box for d in b[:20]]), atol=1e-2)
-    # a second image size through the same (dynamic-shape) session, and another thread count
+    # a second image size through the same (dynamic-shape) ONNX Runtime InferenceSession, and another thread count
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

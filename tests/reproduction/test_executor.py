@@ -123,11 +123,11 @@ def _spiral_case(seed: int) -> tuple[ProcedureOutcome, bool]:
 
 def test_shaft_landing_beside_its_hole_finds_it_by_the_spiral_search():
     """The part lands flat 3.5 mm beside the entry, beyond what the two 1 mm chamfers capture (gears landed 3.9 mm off
-    on a mounted shaft's top, bench seeds 7001/7003/7101): stuck, it spirals out until it drops in, and seats.
-    Over 8 observation-noise seeds, not one: whether the spiral drags a part caught on the entry's edge past 10 N
-    turns on contact details that differ between machines (session 11's: seeds 2 and 3 collide at 11-14 N and are
-    reported; the machine before: seed 3 seated). Every case either seats or is reported failed — never a release
-    off the seat."""
+    on a mounted shaft's top, a lean the camera underestimates): stuck, it spirals out until it drops in, and
+    seats. Over 8 observation-noise seeds, not one: whether the spiral drags a part caught on the entry's edge past
+    10 N turns on contact details that differ between machines (on the machine of commit f070cff, 2026-12-17, seeds
+    2 and 3 collide at 11-14 N and are reported; on the one before, seed 3 seated). Every case either seats or is
+    reported failed — never a release off the seat."""
     results = [_spiral_case(seed) for seed in range(1, 9)]
     for out, seated in results:
         assert (out.status == "released" and seated) or (out.status == "failed" and not seated), out

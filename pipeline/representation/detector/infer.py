@@ -11,7 +11,8 @@ torchvision is installed, else OpenCV's ``cv2.dnn.NMSBoxesBatched`` (both exact,
 Backend: the network runs in ONNX Runtime when it is installed (the fused PyTorch model exported in memory at load
 time, dynamic batch and image size; same outputs as PyTorch to ~3e-4 px, about 1.7x the frame rate on this CPU),
 else in PyTorch (channels-last, inference mode). ``DETECTOR_BACKEND=torch`` forces PyTorch. ONNX Runtime's
-intra-op threads follow ``torch.get_num_threads()`` (one session per thread count), so callers set threads once.
+intra-op threads follow ``torch.get_num_threads()`` (one ``InferenceSession`` per thread count), so callers set
+threads once.
 
 Plate zoom (weights trained with zoomed crops, ``train --zoom-prob``): the mounted shaft stubs are 7×9 to 8×18 px,
 at the limit of the stride-8 head. After the full frame, the baseplate's box (grown by ``PLATE_MARGIN``) is cut
