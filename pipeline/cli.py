@@ -127,6 +127,13 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
                    help="layout scenario (default: general)")
     p.add_argument("--open-loop", action="store_true",
                    help="the paper's ablation: no re-observation of the part after grasping")
+    p.add_argument("--robot", default="sim", metavar="sim|ur:HOST[:HZ]",
+                   help="sim: the simulated cell on --cases seeded layouts (default); ur:HOST: a real UR5 over "
+                        "ur_rtde (RTDE at 125 Hz, or HZ: 500 on an e-Series), its Robotiq 2F-140 on port 63352 "
+                        "and a RealSense camera, once on the layout in front of it (needs `pip install ur_rtde "
+                        "pyrealsense2` and --camera-json; --cases, --seed and --scenario do not apply)")
+    p.add_argument("--camera-json", type=Path, default=None, metavar="FILE",
+                   help="with --robot ur:HOST: this cell's camera.json from a hand-eye calibration (T_base_cam)")
     _rerun(p, "of the execution once it is done: per case the outcome, phases and force-watch stops as "
               "events, the peak |Δf| per procedure against the threshold, the force plots, and (from traces/, where "
               "execute wrote them) the TCP path, the planned DA-DMP path and the |Δf| signal")
@@ -335,12 +342,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_execute(args: argparse.Namespace) -> int:
     from pipeline.imitation.skill import load_skill
 
+    if args.robot != "sim":  # a malformed address or a missing calibration fails before anything connects
+        from pipeline.reproduction.ur import parse_robot
+
+        parse_robot(args.robot)
+        if args.camera_json is None or not args.camera_json.is_file():
+            raise UserError(f"--robot {args.robot} needs --camera-json FILE, the camera.json a hand-eye calibration "
+                            f"of this cell wrote ({args.camera_json or 'none given'})")
     load_skill(args.skill_dir)  # a bad skill file fails here, before the simulator is even imported
     viewer = _rerun_log(args)
-    from pipeline.reproduction.batch import print_summary, run_execute
+    from pipeline.reproduction.batch import print_summary, run_execute, run_real
 
-    report = run_execute(args.skill_dir, args.out, cases=args.cases, seed=args.seed, scenario=args.scenario,
-                         open_loop=args.open_loop, force=args.force)
+    if args.robot != "sim":
+        report = run_real(args.skill_dir, args.out, args.robot, args.camera_json, open_loop=args.open_loop,
+                          force=args.force)
+    else:
+        report = run_execute(args.skill_dir, args.out, cases=args.cases, seed=args.seed, scenario=args.scenario,
+                             open_loop=args.open_loop, force=args.force)
     print_summary(report, args.out)
     if viewer is not None:
         viewer.log_execution(args.out, args.rerun)

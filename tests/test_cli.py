@@ -51,6 +51,8 @@ def test_user_errors_of_every_stage_are_one_line_without_traceback(tmp_path):
         ("replay", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")),
         ("learn", str(tmp_path / "nowhere"), "--out", str(tmp_path / "s")),
         ("execute", str(tmp_path), "--out", str(tmp_path / "e")),  # no skill.json there
+        ("execute", str(tmp_path), "--out", str(tmp_path / "e"), "--robot", "ur5:10.0.0.2"),  # not ur:HOST
+        ("execute", str(tmp_path), "--out", str(tmp_path / "e"), "--robot", "ur:10.0.0.2"),  # no --camera-json
         ("record", "--out", str(tmp_path / "d"), "--person", "speedy"),  # the valid names are listed
         ("record", "--out", str(tmp_path / "d"), "--camera", "webcam"),
     ]

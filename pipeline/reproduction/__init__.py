@@ -1,5 +1,7 @@
 """Reproduction: closed-loop execution of a learned skill on the simulated UR5 (issue 7).
 
+    hardware.py    the Robot, Gripper, Camera and cell protocols the executor uses (the PyBullet cell is one)
+    ur.py          the real cell behind them: UR5 over ur_rtde, Robotiq 2F socket, RealSense (optional extra)
     observer.py    what the robot sees: camera → perception → poses in the base frame (+ priors, fusion)
     grasp.py       the learned grasp made executable (approach axis, fingertip height, pad clearance)
     motion.py      Cartesian servoing at the control rate (IK per step, joint velocity limits, F/T watch)

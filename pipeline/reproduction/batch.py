@@ -24,6 +24,7 @@ from pipeline.errors import UserError
 from pipeline.io.atomic import atomic_dir
 from pipeline.io.execution_trace import TRACES_DIR, ProcedureTrace, trace_name
 from pipeline.reproduction.executor import ExecConfig, Executor
+from pipeline.reproduction.hardware import ProtectiveStop
 from pipeline.reproduction.report import CaseResult, ExecutionReport, ProcedureRecord
 from pipeline.reproduction.safety import plot_force_trace
 from pipeline.reproduction.scenarios import SCENARIOS, build_case
@@ -46,68 +47,90 @@ def camera_observer_factory(cell):
 def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory: Callable = camera_observer_factory,
              camera: CameraConfig | None = None, plot_dir: Path | None = None, progress: bool = True,
              settle_s: float = 1.0) -> CaseResult:
+    """One seeded simulated layout: the chain run on it, each procedure scored from the simulator's ground truth
+    after its settling."""
     t_wall = time.perf_counter()
     case = build_case(seed, scenario, camera)
-    result = CaseResult(seed, scenario)
     try:
-        ex = Executor(case.cell, observer_factory(case.cell), skill, cfg, events=case.events)
-        stop = False
-        bar = tqdm(range(len(skill.procedures)), desc=f"case seed {seed} ({scenario})", unit="proc",
-                   disable=not progress, leave=True)
-        for i in bar:
-            proc = skill.procedures[i]
-            if stop:
-                result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
-                                                         0.0, reason="not attempted (stopped after a failure)"))
-                continue
+        def absent(proc) -> str:
             missing = [k for k in (proc.target, proc.reference) if k not in case.cell.bodies]
-            if missing:
-                result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
-                                                         0.0, reason=f"not in the scene: {', '.join(missing)}"))
-                continue
-            try:
-                out = ex.run_procedure(i)
-            except UserError:  # e.g. the detector's weights are missing: the run cannot go on at all
-                raise
-            except Exception as e:  # a bug must not lose the other cases' results: loud, recorded, go on
-                log.exception("procedure %d (%s) of case seed %d raised", i + 1, proc.target, seed)
-                print(f"ERROR in case seed {seed}, procedure {proc.target}: {type(e).__name__}: {e}")
-                result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
-                                                         0.0, reason=f"error: {type(e).__name__}: {e}"))
-                stop = stop or cfg.stop_after_failure
-                continue
-            ex.settle(settle_s, out)  # release + 1 s of settling before scoring, watched
-            score = score_procedure(case.cell, proc.target, proc.reference)
-            rec = ProcedureRecord(proc.target, proc.reference, score.success and out.status == "released",
-                                  score.position_error_mm, score.tilt_deg, out.collision, out.reaction,
-                                  out.duration_s, reason=out.reason, lateral_mm=score.lateral_mm,
-                                  height_mm=score.height_mm, insert_status=out.insert_status,
-                                  peak_force_n=out.peak_force_n, slip_mm=out.slip_mm,
-                                  stops=[st.to_json() for st in out.stops], handled=out.handled,
-                                  retried=list(out.retried), unwatched_s=out.unwatched_s,
-                                  unwatched_peak_n=out.unwatched_peak_n, within_tolerance=score.success)
-            if not rec.success and out.status == "released" and not rec.reason:
-                rec.reason = (f"released but not seated ({score.lateral_mm:.1f} mm lateral, "
-                              f"{score.height_mm:+.1f} mm height, {score.tilt_deg:.1f}° tilt)")
-            if plot_dir is not None and out.force_trace is not None:
-                _save_trace(out, Path(plot_dir) / TRACES_DIR / trace_name(seed, i + 1, proc.target),
-                            cfg.collision_threshold_n)
-            if (not rec.success or out.stops) and plot_dir is not None and out.force_trace is not None:
-                name = f"seed{seed}_{i + 1}_{proc.target}_force.png"
-                plot_force_trace(out.force_trace, Path(plot_dir) / name, cfg.collision_threshold_n, stops=out.stops,
-                                 title=f"seed {seed}, {proc.target} → {proc.reference}: "
-                                       f"{rec.reason or out.handled or 'stopped, went on'}")
-                rec.force_plot = name
-            result.procedures.append(rec)
-            bar.set_postfix_str(f"{proc.target}: {'ok' if rec.success else 'FAIL'}")
-            if out.status == "failed" and cfg.stop_after_failure:
-                stop = True
-        bar.close()
+            return f"not in the scene: {', '.join(missing)}" if missing else ""
+
+        result = run_chain(skill, case.cell, observer_factory(case.cell), cfg, CaseResult(seed, scenario),
+                           score=lambda proc: score_procedure(case.cell, proc.target, proc.reference),
+                           absent=absent, events=case.events, plot_dir=plot_dir, progress=progress,
+                           settle_s=settle_s, label=f"case seed {seed} ({scenario})")
         if case.events is not None:
             result.interference = getattr(case.events, "moved", None)
     finally:
         case.cell.close()
     result.wall_s = time.perf_counter() - t_wall
+    return result
+
+
+def run_chain(skill, cell, observer, cfg: ExecConfig, result: CaseResult, score: Callable | None = None,
+              absent: Callable | None = None, events=None, plot_dir: Path | None = None, progress: bool = True,
+              settle_s: float = 1.0, label: str = "") -> CaseResult:
+    """The skill's procedures in order on ``cell`` (any ``hardware.ExecutionCell``). ``score(proc)`` judges a
+    procedure after its settling (the simulator's ground truth); without it (a real cell) success is the
+    executor's own: released where the camera and the forces said it seats. ``absent(proc)`` names what is
+    missing from the scene, if anything, to skip a procedure."""
+    ex = Executor(cell, observer, skill, cfg, events=events)
+    stop = False
+    bar = tqdm(range(len(skill.procedures)), desc=label or "procedures", unit="proc", disable=not progress,
+               leave=True)
+    seed = result.seed
+    for i in bar:
+        proc = skill.procedures[i]
+        if stop:
+            result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
+                                                     0.0, reason="not attempted (stopped after a failure)"))
+            continue
+        why = absent(proc) if absent is not None else ""
+        if why:
+            result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
+                                                     0.0, reason=why))
+            continue
+        try:
+            out = ex.run_procedure(i)
+        except (UserError, ProtectiveStop):  # the run cannot go on at all (no weights; the arm's own stop)
+            raise
+        except Exception as e:  # a bug must not lose the other cases' results: loud, recorded, go on
+            log.exception("procedure %d (%s) of case seed %d raised", i + 1, proc.target, seed)
+            print(f"ERROR in case seed {seed}, procedure {proc.target}: {type(e).__name__}: {e}")
+            result.procedures.append(ProcedureRecord(proc.target, proc.reference, False, None, None, False, "",
+                                                     0.0, reason=f"error: {type(e).__name__}: {e}"))
+            stop = stop or cfg.stop_after_failure
+            continue
+        ex.settle(settle_s, out)  # release + 1 s of settling before scoring, watched
+        common = dict(collision=out.collision, reaction=out.reaction, duration_s=out.duration_s, reason=out.reason,
+                      insert_status=out.insert_status, peak_force_n=out.peak_force_n, slip_mm=out.slip_mm,
+                      stops=[st.to_json() for st in out.stops], handled=out.handled, retried=list(out.retried),
+                      unwatched_s=out.unwatched_s, unwatched_peak_n=out.unwatched_peak_n)
+        if score is not None:
+            sc = score(proc)
+            rec = ProcedureRecord(proc.target, proc.reference, sc.success and out.status == "released",
+                                  sc.position_error_mm, sc.tilt_deg, lateral_mm=sc.lateral_mm,
+                                  height_mm=sc.height_mm, within_tolerance=sc.success, **common)
+            if not rec.success and out.status == "released" and not rec.reason:
+                rec.reason = (f"released but not seated ({sc.lateral_mm:.1f} mm lateral, "
+                              f"{sc.height_mm:+.1f} mm height, {sc.tilt_deg:.1f}° tilt)")
+        else:
+            rec = ProcedureRecord(proc.target, proc.reference, out.status == "released", None, None, **common)
+        if plot_dir is not None and out.force_trace is not None:
+            _save_trace(out, Path(plot_dir) / TRACES_DIR / trace_name(seed, i + 1, proc.target),
+                        cfg.collision_threshold_n)
+        if (not rec.success or out.stops) and plot_dir is not None and out.force_trace is not None:
+            name = f"seed{seed}_{i + 1}_{proc.target}_force.png"
+            plot_force_trace(out.force_trace, Path(plot_dir) / name, cfg.collision_threshold_n, stops=out.stops,
+                             title=f"seed {seed}, {proc.target} → {proc.reference}: "
+                                   f"{rec.reason or out.handled or 'stopped, went on'}")
+            rec.force_plot = name
+        result.procedures.append(rec)
+        bar.set_postfix_str(f"{proc.target}: {'ok' if rec.success else 'FAIL'}")
+        if out.status == "failed" and cfg.stop_after_failure:
+            stop = True
+    bar.close()
     return result
 
 
@@ -155,3 +178,39 @@ def print_summary(report: ExecutionReport, out: Path) -> None:
           f"({'closed' if report.closed_loop else 'open'} loop, {report.scenario}); "
           f"collisions detected: {sum(p.collision for p in report.procedures)}")
     print(f"wrote {Path(out) / 'execute.json'} and {Path(out) / 'summary.md'}")
+
+
+def run_real(skill_dir: Path, out: Path, robot: str, camera_json: Path | None, open_loop: bool = False,
+             force: bool = False, cfg: ExecConfig | None = None, connect: Callable | None = None,
+             observer_factory: Callable = camera_observer_factory) -> ExecutionReport:
+    """``execute SKILL --robot ur:HOST --camera-json FILE``: the chain once on a real cell, on whatever layout
+    is in front of the camera. No ground truth: a procedure's success is the executor's own judgement, and the
+    arm's protective stop ends the run with what ran so far reported."""
+    from pipeline.imitation.skill import load_skill
+
+    skill = load_skill(skill_dir)
+    if camera_json is None:
+        raise UserError("--robot needs --camera-json FILE: the camera.json a hand-eye calibration of this cell wrote")
+    cfg = dataclasses.replace(cfg or ExecConfig(), closed_loop=not open_loop)
+    if connect is None:
+        from pipeline.reproduction.ur import connect
+    report = ExecutionReport(str(skill_dir), cfg.closed_loop, f"real {robot}", config=_plain(dataclasses.asdict(cfg)))
+    t_wall = time.perf_counter()
+    cell = connect(robot, Path(camera_json))
+    try:
+        with atomic_dir(Path(out), force=force) as tmp:
+            result = CaseResult(0, "real")
+            try:
+                run_chain(skill, cell, observer_factory(cell), cfg, result, plot_dir=tmp, label=robot)
+            except ProtectiveStop as e:
+                print(f"stopped: {e}")
+                for k, proc in enumerate(skill.procedures[len(result.procedures):]):
+                    result.procedures.append(ProcedureRecord(
+                        proc.target, proc.reference, False, None, None, k == 0, "", 0.0,
+                        reason=str(e) if k == 0 else "not attempted (the arm's protective stop)"))
+            result.wall_s = time.perf_counter() - t_wall
+            report.add_case(result)
+            report.write(tmp)
+    finally:
+        cell.close()
+    return report

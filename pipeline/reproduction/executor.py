@@ -172,7 +172,7 @@ class Executor:
         self._avg: dict[str, PoseAverager] = {}  # this attempt's estimates of the reference and the in-hand pose
         self._held_width: float | None = None  # the width of the part between the pads, while held
         self.belief: Belief | None = None  # what the insertion acts on, for diagnostics (set at "insert")
-        self.q_home = np.asarray(self.robot.cfg.q_home, float)
+        self.q_home = np.asarray(self.robot.q_home, float)
 
     # ------------------------------------------------------------------ one procedure
     def run_procedure(self, i: int) -> ProcedureOutcome:

@@ -246,9 +246,7 @@ class ForceMonitor:
 
     def force_base(self) -> np.ndarray:
         """The last force change f − f_ref (3,) expressed in the robot base frame."""
-        R = self.robot.link_T_world(self.robot.ft_joint)[:3, :3]
-        R_base_world = self.robot.T_world_base[:3, :3].T
-        return R_base_world @ R @ (self.last_force_n - self.f_ref)
+        return self.robot.R_base_sensor() @ (self.last_force_n - self.f_ref)
 
 
 def plot_force_trace(trace: ForceTrace, path: Path, threshold_n: float = COLLISION_THRESHOLD_N,

@@ -126,3 +126,48 @@ def nearest_in_limits(q: np.ndarray, q_ref: np.ndarray, lower: np.ndarray, upper
         out = np.where(out > upper, out - 2 * math.pi, out)
         out = np.where(out < lower, out + 2 * math.pi, out)
     return out if np.all(out >= lower - 1e-9) and np.all(out <= upper + 1e-9) else None
+
+
+# --------------------------------------------------------------------------- kinematics of an arm
+_IK_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.1])  # shoulder/elbow moves cost more than wrist moves
+
+
+class ArmKinematics:
+    """Forward and inverse kinematics of the TCP for a UR5 with ``self.spec`` (a :class:`RobotSpec`) whose
+    ``joint_positions()`` gives the measured joints: the simulated arm and a real one
+    (``pipeline.reproduction.ur.URRobot``) solve the same way."""
+
+    spec: RobotSpec
+
+    def joint_positions(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def fk(self, q: ArrayLike | None = None) -> np.ndarray:
+        """T_base_tcp (..., 4, 4) for joints q (..., 6); the measured joints if q is None."""
+        q = self.joint_positions() if q is None else np.asarray(q, float)
+        return dh_fk(q, self.spec) @ self.spec.T_flange_tcp
+
+    def ik_all(self, T_base_tcp: ArrayLike) -> np.ndarray:
+        """All IK solutions (k, 6) for a TCP pose, each angle in (-π, π]."""
+        return ik_flange_all(np.asarray(T_base_tcp, float) @ G.invert(self.spec.T_flange_tcp), self.spec)
+
+    def ik(self, T_base_tcp: ArrayLike, q_seed: ArrayLike | None = None) -> np.ndarray | None:
+        """Joints (6,) reaching ``T_base_tcp`` within the limits, nearest the seed; None if unreachable.
+
+        "Nearest": smallest weighted squared joint distance to ``q_seed`` (the measured joints by
+        default), each angle shifted by whole turns where that brings it closer. The weights favour
+        keeping the big joints (the arm configuration) and turning the wrist instead, so consecutive
+        poses of a smooth path keep one configuration and a new yaw is taken by wrist 3.
+        """
+        seed = self.joint_positions() if q_seed is None else np.asarray(q_seed, float)
+        best, best_cost = None, np.inf
+        for q in ik_flange_all(np.asarray(T_base_tcp, float) @ G.invert(self.spec.T_flange_tcp), self.spec,
+                               q6_free=float(seed[5])):
+            q = nearest_in_limits(q, seed, self.spec.lower, self.spec.upper)
+            if q is None:
+                continue
+            cost = float(np.sum(_IK_WEIGHTS * (q - seed) ** 2))
+            if cost < best_cost:
+                best, best_cost = q, cost
+        return best
+

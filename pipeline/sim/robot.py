@@ -33,14 +33,21 @@ from numpy.typing import ArrayLike
 
 from pipeline import geometry as G
 from pipeline.sim.bullet import get_base_T, set_base_T
-from pipeline.sim.kinematics import ROBOT_DIR, RobotSpec, dh_fk, ik_flange_all, load_spec, nearest_in_limits
+from pipeline.sim.kinematics import (
+    ROBOT_DIR,
+    ArmKinematics,
+    RobotSpec,
+    dh_fk,
+    ik_flange_all,
+    load_spec,
+    nearest_in_limits,
+)
 
 __all__ = ["ROBOT_DIR", "RobotSpec", "dh_fk", "ik_flange_all", "load_spec", "nearest_in_limits", "UR5Robot",
            "RobotConfig", "MotionResult"]  # kinematics re-exported: robot API users import them from here
 
 FT_SOURCES = ("contacts", "joint_sensor")
 GRAVITY = np.array([0.0, 0.0, -9.81])
-_IK_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.1])  # shoulder/elbow moves cost more than wrist moves
 
 
 
@@ -89,7 +96,7 @@ class MotionResult:
 
 
 # --------------------------------------------------------------------------- the robot
-class UR5Robot:
+class UR5Robot(ArmKinematics):
     """UR5 + gripper loaded into a PyBullet client, driven at a fixed control rate.
 
     ``step_fn(n)`` advances the world by ``n`` physics steps; the cell passes its own stepper so
@@ -172,10 +179,14 @@ class UR5Robot:
     def joint_velocities(self) -> np.ndarray:
         return np.array([s[1] for s in p.getJointStates(self.body, self.arm_joints, physicsClientId=self.client)])
 
-    def fk(self, q: ArrayLike | None = None) -> np.ndarray:
-        """T_base_tcp (..., 4, 4) for joints q (..., 6); the measured joints if q is None."""
-        q = self.joint_positions() if q is None else np.asarray(q, float)
-        return dh_fk(q, self.spec) @ self.spec.T_flange_tcp
+    @property
+    def q_home(self) -> np.ndarray:
+        """The home joints (6,): TCP 0.30 m above the table, pointing down (``RobotConfig.q_home``)."""
+        return np.asarray(self.cfg.q_home, float)
+
+    def R_base_sensor(self) -> np.ndarray:
+        """The wrist F/T sensor's orientation (3, 3) in the robot base frame."""
+        return self.T_world_base[:3, :3].T @ self.link_T_world(self.ft_joint)[:3, :3]
 
     def T_world_tcp(self) -> np.ndarray:
         """Current TCP pose in the world (4, 4)."""
@@ -185,30 +196,6 @@ class UR5Robot:
         """World pose (4, 4) of a URDF link frame as PyBullet has it (not its centre of mass)."""
         s = p.getLinkState(self.body, link, computeForwardKinematics=True, physicsClientId=self.client)
         return G.make_T(np.array(p.getMatrixFromQuaternion(s[5])).reshape(3, 3), s[4])
-
-    def ik_all(self, T_base_tcp: ArrayLike) -> np.ndarray:
-        """All IK solutions (k, 6) for a TCP pose, each angle in (-π, π]."""
-        return ik_flange_all(np.asarray(T_base_tcp, float) @ G.invert(self.spec.T_flange_tcp), self.spec)
-
-    def ik(self, T_base_tcp: ArrayLike, q_seed: ArrayLike | None = None) -> np.ndarray | None:
-        """Joints (6,) reaching ``T_base_tcp`` within the limits, nearest the seed; None if unreachable.
-
-        "Nearest": smallest weighted squared joint distance to ``q_seed`` (the measured joints by
-        default), each angle shifted by whole turns where that brings it closer. The weights favour
-        keeping the big joints (the arm configuration) and turning the wrist instead, so consecutive
-        poses of a smooth path keep one configuration and a new yaw is taken by wrist 3.
-        """
-        seed = self.joint_positions() if q_seed is None else np.asarray(q_seed, float)
-        best, best_cost = None, np.inf
-        for q in ik_flange_all(np.asarray(T_base_tcp, float) @ G.invert(self.spec.T_flange_tcp), self.spec,
-                               q6_free=float(seed[5])):
-            q = nearest_in_limits(q, seed, self.spec.lower, self.spec.upper)
-            if q is None:
-                continue
-            cost = float(np.sum(_IK_WEIGHTS * (q - seed) ** 2))
-            if cost < best_cost:
-                best, best_cost = q, cost
-        return best
 
     def reset_joints(self, q: ArrayLike, finger_gap_m: float | None = None) -> None:
         """Teleport the arm (and fingers) to ``q`` at rest and hold it there (set-up only, not a motion)."""
