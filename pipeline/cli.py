@@ -41,6 +41,7 @@ BENCH_HELP = {
     "safety": "the force watch: obstacles in each phase of execution, stops and peaks",
     "people": "learn over a population of persons and cameras: segmentation, chain, execution",
     "speed": "each stage of the main job timed against the time it is about, with a profile of each",
+    "calibrate": "hand-eye calibration on every camera preset, scored against the simulator's true camera pose",
 }
 BENCHES = tuple(BENCH_HELP)
 
@@ -137,6 +138,22 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
     _rerun(p, "of the execution once it is done: per case the outcome, phases and force-watch stops as "
               "events, the peak |Δf| per procedure against the threshold, the force plots, and (from traces/, where "
               "execute wrote them) the TCP path, the planned DA-DMP path and the |Δf| signal")
+    _force(p)
+
+    p = sub.add_parser("calibrate", help="hand-eye calibration of the static camera (where it is in the robot base)",
+                       description="The robot shows a marker board on its gripper to the camera in --poses poses; "
+                                   "OpenCV's calibrateHandEye gives T_base_cam. Writes OUT/camera.json and "
+                                   "OUT/calibration.json (residual; in simulation also the error against the truth).")
+    p.add_argument("--out", type=Path, required=True, help="output folder (camera.json, calibration.json)")
+    _seed(p)
+    p.add_argument("--camera", default="default", metavar="NAME",
+                   help="simulated camera preset: " + ", ".join(CAMERAS_HELP) + " (default: default)")
+    p.add_argument("--poses", type=int, default=None, help="board views (default: 24; at least 3)")
+    p.add_argument("--robot", default="sim", metavar="sim|ur:HOST[:HZ]",
+                   help="sim: the simulated cell (default); ur:HOST: a real UR5 with the board on its gripper "
+                        "(needs --camera-json)")
+    p.add_argument("--camera-json", type=Path, default=None, metavar="FILE",
+                   help="with --robot ur:HOST: the camera's intrinsics and a rough T_base_cam to start from")
     _force(p)
 
     p = sub.add_parser("synth", help="domain-randomised synthetic detector dataset (COCO json + images)")
@@ -365,7 +382,32 @@ def cmd_execute(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    if args.camera not in CAMERAS_HELP:
+        raise UserError(f"--camera {args.camera!r} is not a preset; valid: {', '.join(CAMERAS_HELP)}")
+    if args.robot != "sim":
+        from pipeline.reproduction.ur import parse_robot
+
+        parse_robot(args.robot)
+        if args.camera_json is None or not args.camera_json.is_file():
+            raise UserError(f"--robot {args.robot} needs --camera-json FILE ({args.camera_json or 'none given'})")
+    from pipeline.reproduction.calibrate import run_calibrate
+
+    r = run_calibrate(args.out, seed=args.seed, camera=args.camera, poses=args.poses, robot=args.robot,
+                      camera_json=args.camera_json, force=args.force)
+    rows = [["views", r["views"]], ["residual (mm, deg)", f"{r['residual_mm']:.2f}, {r['residual_deg']:.3f}"],
+            ["moved from the prior (mm)", f"{r['prior_off_mm']:.1f}"]]
+    if "error_mm" in r:
+        rows.append(["error against the truth (mm, deg)", f"{r['error_mm']:.2f}, {r['error_deg']:.3f}"])
+    from pipeline.report import table
+
+    print(table(["calibration", ""], rows))
+    print(f"wrote {args.out / 'camera.json'} and {args.out / 'calibration.json'}")
+    return 0
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "calibrate": cmd_calibrate,
     "record": cmd_record,
     "replay": cmd_replay,
     "learn": cmd_learn,

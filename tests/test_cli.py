@@ -9,7 +9,8 @@ import pytest
 import cli
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMANDS = ["record", "replay", "learn", "execute", "synth", "synth-from-recordings", "train-detector", "demo", "bench"]
+COMMANDS = ["record", "replay", "learn", "execute", "calibrate", "synth", "synth-from-recordings", "train-detector",
+            "demo", "bench"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
@@ -53,6 +54,8 @@ def test_user_errors_of_every_stage_are_one_line_without_traceback(tmp_path):
         ("execute", str(tmp_path), "--out", str(tmp_path / "e")),  # no skill.json there
         ("execute", str(tmp_path), "--out", str(tmp_path / "e"), "--robot", "ur5:10.0.0.2"),  # not ur:HOST
         ("execute", str(tmp_path), "--out", str(tmp_path / "e"), "--robot", "ur:10.0.0.2"),  # no --camera-json
+        ("calibrate", "--out", str(tmp_path / "c"), "--camera", "webcam"),
+        ("calibrate", "--out", str(tmp_path / "c"), "--robot", "ur:10.0.0.2"),  # no --camera-json
         ("record", "--out", str(tmp_path / "d"), "--person", "speedy"),  # the valid names are listed
         ("record", "--out", str(tmp_path / "d"), "--camera", "webcam"),
     ]

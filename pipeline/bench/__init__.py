@@ -22,7 +22,7 @@ IMPLEMENTED = {"dmp": "pipeline.bench.dmp", "segmentation": "pipeline.bench.segm
                "tracker": "pipeline.bench.tracker", "detector": "pipeline.bench.detector",
                "execute": "pipeline.bench.execute", "pipeline": "pipeline.bench.pipeline",
                "safety": "pipeline.bench.safety", "people": "pipeline.bench.people",
-               "speed": "pipeline.bench.speed"}
+               "speed": "pipeline.bench.speed", "calibrate": "pipeline.bench.calibrate"}
 PENDING: dict[str, str] = {}
 
 
