@@ -93,6 +93,14 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
                         "population's ranges, pipeline/sim/people.py) (default: default)")
     p.add_argument("--camera", default="default", metavar="NAME",
                    help="camera preset: " + ", ".join(CAMERAS_HELP) + " (default: default)")
+    p.add_argument("--source", default="sim", metavar="sim|realsense[:SERIAL]",
+                   help="sim: simulate the demonstration (default); realsense: capture a real person from a "
+                        "RealSense camera (pyrealsense2, `pip install '.[real]'`), no gt/; needs --camera-json and "
+                        "--seconds (--seed, --order, --layout, --person and --camera do not apply)")
+    p.add_argument("--camera-json", type=Path, default=None, metavar="FILE",
+                   help="with --source realsense: the calibrated camera.json (T_base_cam, width, height, fps)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="with --source realsense: how long to record (Ctrl-C stops early and keeps the frames)")
     _force(p)
 
     p = sub.add_parser("replay", help="object-centric representation of a recorded RGB-D video + overlay video",
@@ -274,6 +282,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    if args.source != "sim":
+        kind, _, serial = args.source.partition(":")
+        if kind != "realsense":
+            raise UserError(f"--source {args.source!r}: expected sim or realsense[:SERIAL]")
+        if args.camera_json is None or args.seconds is None:
+            raise UserError("--source realsense needs --camera-json FILE and --seconds S")
+        from pipeline.io.capture import capture_realsense
+
+        r = capture_realsense(args.out, args.camera_json, args.seconds, serial=serial or None, force=args.force)
+        print(f"{r['frames']} frames ({r['duration_s']:.1f} s, {r['fps_measured']:.1f} frames/s, {r['dropped']} "
+              f"gaps over 1.5 frame periods) → {r['out']}")
+        return 0
     # names checked before the simulator is imported (its import prints a banner on stderr)
     checks = (("person", args.person, (*PERSONS_HELP, "random")), ("camera", args.camera, CAMERAS_HELP))
     for flag, name, valid in checks:

@@ -56,6 +56,8 @@ def test_user_errors_of_every_stage_are_one_line_without_traceback(tmp_path):
         ("execute", str(tmp_path), "--out", str(tmp_path / "e"), "--robot", "ur:10.0.0.2"),  # no --camera-json
         ("calibrate", "--out", str(tmp_path / "c"), "--camera", "webcam"),
         ("calibrate", "--out", str(tmp_path / "c"), "--robot", "ur:10.0.0.2"),  # no --camera-json
+        ("record", "--out", str(tmp_path / "d"), "--source", "kinect"),
+        ("record", "--out", str(tmp_path / "d"), "--source", "realsense"),  # no --camera-json / --seconds
         ("record", "--out", str(tmp_path / "d"), "--person", "speedy"),  # the valid names are listed
         ("record", "--out", str(tmp_path / "d"), "--camera", "webcam"),
     ]
