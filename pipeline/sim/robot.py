@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike
 
 from pipeline import geometry as G
 from pipeline.sim.bullet import get_base_T, set_base_T
+from pipeline.sim.ft_sensor import FTSensor, FTSensorConfig
 from pipeline.sim.kinematics import (
     ROBOT_DIR,
     ArmKinematics,
@@ -69,6 +70,9 @@ class RobotConfig:
     grip_force_n: float = 20.0
     hold_min_gap_m: float = 0.002  # close(): pads stopped further apart than this → something is held
     ft_source: str = "contacts"  # "contacts" (exact) or "joint_sensor" (PyBullet's, biased; see ft_reading)
+    # a real sensor's rate, noise, drifting zero, tool load and range on top of the contacts
+    # (pipeline/sim/ft_sensor.py); None: the ideal sensor (the exact contact force, the payload's weight tared away)
+    ft_model: FTSensorConfig | None = None
 
     def __post_init__(self) -> None:
         self.spec_path = Path(self.spec_path)
@@ -149,6 +153,13 @@ class UR5Robot(ArmKinematics):
         self._control_hooks: list[Callable[[], None]] = []
         self._own_steps = 0
         self.force_watch = None  # the controller's F/T watch, if one is attached (pipeline.reproduction.safety)
+        self._periods = 0  # control periods ended (the sensor model's clock)
+        self._ft: FTSensor | None = None
+        if self.cfg.ft_model is not None:
+            tool_kg = sum(p.getDynamicsInfo(self.body, k, physicsClientId=client)[0] for k in self.gripper_links)
+            self._ft = FTSensor(self.cfg.ft_model, tool_kg)
+            self._ft_zero = np.zeros(3)
+            self._ft_v = (0, np.zeros(3), np.zeros(3))  # (period, tool velocity, acceleration) at the last reading
         self.reset_joints(np.asarray(self.cfg.q_home), finger_gap_m=2 * self.spec.finger_stroke_m)
 
     # ------------------------------------------------------------------ state and kinematics
@@ -169,6 +180,7 @@ class UR5Robot(ArmKinematics):
 
     def end_of_period(self) -> None:
         """A control period has ended: the control hooks run (the stepper calls this, never a caller)."""
+        self._periods += 1
         for hook in list(self._control_hooks):
             hook()
 
@@ -486,9 +498,21 @@ class UR5Robot(ArmKinematics):
             fn, f1, f2 = a[:, 4:5] * a[:, 1:4], a[:, 5:6] * a[:, 6:9], a[:, 9:10] * a[:, 10:13]
             f = (fn + a[:, :1] * (f1 + f2)).sum(axis=0)
         R = self.link_T_world(self.ft_joint)[:3, :3]
+        if self._ft is not None:
+            return self._ft_raw(f, R) - self._ft_zero
         if self._payload is not None:  # the tare (a weight turning with the gripper)
             f = f - self._payload[0]
         return R.T @ f
+
+    def _ft_raw(self, f_contacts_world: np.ndarray, R_world_sensor: np.ndarray) -> np.ndarray:
+        """The modelled sensor's reading now: the tool's acceleration from its velocity one period ago."""
+        k, v_last, a = self._ft_v
+        v = np.asarray(p.getLinkState(self.body, self.ft_joint, computeLinkVelocity=1,
+                                      physicsClientId=self.client)[6])
+        if self._periods > k:
+            a = (v - v_last) / ((self._periods - k) * self.dt)
+            self._ft_v = (self._periods, v, a)
+        return self._ft.read(self._periods * self.dt, f_contacts_world, R_world_sensor, a)
 
     def tare(self) -> None:
         """Zero the sensor on the present load, modelled as a weight that turns with the gripper.
@@ -499,6 +523,10 @@ class UR5Robot(ArmKinematics):
         not explain of the torque is kept as a constant offset. Call it at rest, empty or after a
         grasp; it is exact for the orientation it was taken in.
         """
+        if self._ft is not None:  # a real sensor's zero: whatever it reads now becomes 0
+            self._ft_zero = np.zeros(3)
+            self._ft_zero = self.wrist_force()
+            return
         f, t = self._wrench_sensor()
         R = self.link_T_world(self.ft_joint)[:3, :3]
         nf2 = float(f @ f)

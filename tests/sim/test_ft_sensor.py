@@ -1,0 +1,81 @@
+"""The wrist sensor model (pipeline/sim/ft_sensor.py) on the simulated UR5: a real sensor's rate, noise, drifting
+zero, tool load and range — and the 10 N watch on it, without false stops in motion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import geometry as G
+from pipeline.reproduction.motion import Servo
+from pipeline.reproduction.safety import ForceMonitor
+from pipeline.sim.camera import CameraConfig
+from pipeline.sim.cell import Cell, CellConfig
+from pipeline.sim.ft_sensor import FTSensor, FTSensorConfig
+from pipeline.sim.robot import RobotConfig
+
+
+def _cell(**ft) -> Cell:
+    return Cell(CellConfig(robot=RobotConfig(ft_model=FTSensorConfig(**ft)),
+                           camera=CameraConfig(width=64, height=48, fx=60, fy=60, renderer="tiny")))
+
+
+def _readings(cell, seconds):
+    out = []
+    for _ in range(int(seconds / cell.robot.dt)):
+        cell.robot.step_control()
+        out.append(cell.robot.wrist_force())
+    return np.asarray(out)
+
+
+def test_at_rest_a_tared_sensor_reads_its_noise_at_its_own_rate():
+    cell = _cell()
+    try:
+        cell.robot.step_control(10)
+        cell.robot.tare()
+        f = _readings(cell, 3.0)
+        np.testing.assert_allclose(f.std(axis=0), [0.1, 0.1, 0.2], rtol=0.25)
+        assert np.all(np.abs(f.mean(axis=0)) < 3 * np.array([0.1, 0.1, 0.2]))  # the zero is one sample's
+        changes = np.count_nonzero(np.any(np.diff(f, axis=0) != 0, axis=1))
+        assert changes == pytest.approx(3.0 * 100, abs=3)  # 100 samples/s, held between them
+    finally:
+        cell.close()
+
+
+def test_the_zero_drifts_after_a_tare_and_a_new_tare_removes_it():
+    cell = _cell(drift_n_per_sqrt_s=1.0, noise_n=(0.0, 0.0, 0.0))
+    try:
+        cell.robot.tare()
+        drifted = _readings(cell, 4.0)[-1]
+        assert np.linalg.norm(drifted) > 0.5  # ~1 N/√s over 4 s
+        cell.robot.tare()
+        assert np.linalg.norm(cell.robot.wrist_force()) < 1e-9
+    finally:
+        cell.close()
+
+
+def test_the_tool_weighs_on_the_sensor_and_pushes_with_its_inertia():
+    cell = _cell(noise_n=(0.0, 0.0, 0.0), drift_n_per_sqrt_s=0.0, offset_n=0.0)
+    try:
+        r = cell.robot
+        r.step_control(5)
+        raw = r.wrist_force()  # untared: the gripper's own weight, along the sensor's axes
+        assert np.linalg.norm(raw) == pytest.approx(r._ft.mass * 9.81, rel=1e-3)
+        r.tare()
+        mon = ForceMonitor(r, 10.0)
+        mon.rebase("transport")
+        servo = Servo(r, mon)
+        peak = 0.0
+        T = r.fk() @ G.make_T(np.eye(3), [0.25, 0.0, 0.0])
+        assert servo.joint_move(T) == "ok" and not mon.hit  # a fast move is no collision...
+        peak = max(mon.trace.delta_n)
+        assert 0.3 < peak < 5.0  # ...though the tool's inertia shows in the reading
+    finally:
+        cell.close()
+
+
+def test_each_axis_saturates_at_the_sensors_range():
+    s = FTSensor(FTSensorConfig(noise_n=(0.0, 0.0, 0.0), offset_n=0.0, saturation_n=300.0), tool_mass_kg=0.0)
+    f = s.read(0.0, np.array([500.0, -20.0, -900.0]), np.eye(3), np.zeros(3))
+    np.testing.assert_allclose(f, [300.0, -20.0, -300.0])
+    np.testing.assert_allclose(s.read(0.001, np.zeros(3), np.eye(3), np.zeros(3)), f)  # held until the next sample
