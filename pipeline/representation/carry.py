@@ -24,8 +24,10 @@ detector does. The fingertip marks stay in view most of the time, so:
   ``confirm_within_s`` is dropped.
 * **end**: the part fits at its old place again before confirmation (the hand only passed over it); the
   fingers open by more than ``release_open_m`` for ``release_frames`` frames (both tips seen; released: the
-  tracker goes on from the pose where the hand let go); the hand is not seen for ``max_unseen_s``; or it
-  has lasted ``max_s`` (a bound on a wrong association).
+  tracker goes on from the pose where the hand let go); the part measured at rest while a fingertip leaves it;
+  the predicted pose in view (``misfit_visible`` of the surface) and fitting nothing for ``misfit_s`` (the hand
+  holds nothing any more); the hand is not seen for ``max_unseen_s``; or it has lasted ``max_s`` (a bound on a
+  wrong association).
 
 Times are seconds, turned into frames with the recording's rate. The confirmation's second counts from when the
 fingertips leave the place where they took the part (``hand_left_m``): however slowly a person's fingers close
@@ -64,6 +66,7 @@ class Carry:
     still_T: np.ndarray | None = None  # the part measured at rest in the hand's presence: its pose then ...
     still_tips: dict = field(default_factory=dict)  # ... and the fingertips then
     tips: dict = field(default_factory=dict)  # the tips seen this frame
+    misfit: int = 0  # consecutive frames the part, in view at the predicted pose, did not fit there
 
 
 class HandCarry:
@@ -71,7 +74,7 @@ class HandCarry:
                  release_open_m: float = 0.012, max_unseen_s: float = 1.0, search_px: float = 90.0,
                  empty_visible: float = 0.6, empty_depth_fit: float = 0.2, release_frames: int = 3,
                  confirm_within_s: float = 1.0, max_s: float = 15.0, fps: float = 30.0, hand_left_m: float = 0.01,
-                 still_m: float = 0.003):
+                 still_m: float = 0.003, misfit_s: float = 0.5, misfit_visible: float = 0.15):
         self.K = np.asarray(K, float)
         max_unseen, confirm_within, max_frames = (int(round(x * fps)) for x in (max_unseen_s, confirm_within_s, max_s))
         self.assoc_margin_m, self.recent_frames = assoc_margin_m, recent_frames
@@ -80,6 +83,8 @@ class HandCarry:
         self.predicted: dict[str, np.ndarray] = {}  # confirmed carries of the last frame: T_cam_part
         self.release_frames, self.confirm_within, self.hand_left_m = release_frames, confirm_within, hand_left_m
         self.still_m = still_m
+        self.misfit_frames = max(1, int(round(misfit_s * fps)))
+        self.misfit_visible = misfit_visible
         self.max_frames = max_frames  # a safety bound on a wrong association
         # the resting place counts as seen empty when this much of the part's surface there is unoccluded and the
         # depth image confirms less than empty_depth_fit of it (geometry only: colour contrast is no evidence)
@@ -170,6 +175,18 @@ class HandCarry:
             if c.confirmed and t.valid and self._let_go(c, t):
                 del self.active[p]
                 continue
+            # in view at the predicted pose and not there, frame after frame: the hand has let go and the prediction
+            # follows a hand that holds nothing (only one fingertip seen, so the opening was not; the part left at its
+            # seat too little in view to be measured at rest: a far camera's shaft in its hole followed for 4.7 s
+            # into the next procedure, test_a_carry_that_fits_nothing_for_half_a_second_ends). A part hidden in the
+            # hand is not in view there: no evidence, the carry goes on.
+            if c.confirmed and (t.valid or t.quality >= t.cfg.valid_quality):
+                c.misfit = 0
+            elif c.confirmed and t.visible >= self.misfit_visible:  # (out of view: no evidence either way)
+                c.misfit += 1
+                if c.misfit >= self.misfit_frames:
+                    del self.active[p]
+                    continue
             fits = t.T is not None and (t.valid or t.quality >= t.cfg.valid_quality)  # (partly) seen in the hand
             if fits and c.tips:  # re-anchor the offsets to this frame's fit and tips
                 c.R = t.T[:3, :3].copy()

@@ -725,6 +725,29 @@ def test_a_part_let_go_ends_before_the_prediction_leaves_with_the_hand():
     assert abs(seg.procedures[-1].i_end - e) <= 6, (seg.procedures[-1].i_end, e)
 
 
+def test_a_part_re_found_far_from_its_seat_ends_where_seen():
+    """A hurried person's shaft, hidden by the hand from its transport to 2 cm above its hole, is seen again there
+    and pushed home in 0.17 s (5 frames, shorter than a re-lock's convergence may take): re-found farther from its
+    rest than a re-lock reaches (2 × min displacement), that motion is real and the procedure ends where it ends —
+    not 0.4 s before the part was seen again."""
+    rng = np.random.default_rng(6)
+    g = LABELS.index("shaft2")
+    T = 30 + 40 + 5 + 60
+    pixels = np.tile(np.array([REST_UV[lab] for lab in LABELS], float), (T, 1, 1))
+    start, seat = np.array(REST_UV["shaft2"], float), np.array(REST_UV["baseplate"], float) + (20.0, -4.0)
+    above = seat + (0.0, -14.0)  # 22 mm above the seat at the default camera (> 2 x 7.9 mm)
+    pixels[30:70, g] = start + min_jerk(40)[:, None] * (above - start)
+    pixels[70:75, g] = above + np.linspace(0, 1, 5)[:, None] * (seat - above)
+    pixels[75:, g] = seat
+    pixels += rng.normal(scale=0.3, size=pixels.shape)
+    valid = np.ones((T, len(LABELS)), bool)
+    valid[45:70, g] = False
+    pixels[45:70, g] = np.nan
+    seg = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig())
+    (p,) = seg.procedures
+    assert p.target == "shaft2" and abs(p.i_end - 75) <= 3, p.i_end
+
+
 def test_a_part_re_found_still_moving_ends_where_seen():
     """gear3 is lost mid-transport and re-found above its seat while the hand still pushes it home (12 px in 0.53 s):
     its motion is seen after the loss, so the procedure ends where that motion ends — not inside the loss, as for

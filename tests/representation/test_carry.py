@@ -36,8 +36,10 @@ class StandIn:
         self.T, self.valid = T.copy(), True
 
 
-def run(script):
-    """script: list of (tips dict, tracker valid?, origin empty?) per frame → (carry, tracker, predicted list)."""
+def run(script, in_view_when_hidden=0.05):
+    """script: list of (tips dict, tracker valid?, origin empty?) per frame → (carry, tracker, predicted list).
+    ``in_view_when_hidden``: the fraction of the part's surface in view at the pose the tracker was started from
+    while it is not measured (a part in the hand: little)."""
     T0 = G.make_T(np.eye(3), [0.0, 0.0, 0.9])
     t = StandIn(T0)
     carry = HandCarry(K)
@@ -50,6 +52,7 @@ def run(script):
         t.valid, t.empty_origin = valid, empty
         if not valid:
             t.quality = 0.0  # hidden: the tracker keeps the pose it was started from
+            t.visible = in_view_when_hidden
         carry.after_track(None, None, None, trackers)
         out.append(carry.predicted.get("gear1"))
     return carry, t, out
@@ -100,6 +103,19 @@ def test_a_part_measured_still_while_the_fingertips_leave_it_is_let_go():
     assert all(T is not None for T in out[1:11])
     assert "gear1" not in carry.active and all(T is None for T in out[-5:])
     assert np.allclose(t.T[:3, 3], [0.05, 0.0, 0.8], atol=1e-9)  # the tracker keeps the seat
+
+
+def test_a_carry_that_fits_nothing_for_half_a_second_ends():
+    """One fingertip seen (the opening never is) and the part left at its seat too little in view to be measured:
+    at the predicted pose the view is clear (30 % of the surface in view) and no part fits, frame after frame —
+    the hand holds nothing. After 0.5 s the carry ends instead of following the hand into the next procedure; a
+    part hidden in the hand (little of it in view) is followed as long as it takes."""
+    lift = [({1: np.array([0.012 + 0.005 * k, 0.0, 0.9 - 0.01 * k])}, False, True) for k in range(1, 40)]
+    carry, _, out = run([(tips_at(0.9), False, False)] + lift, in_view_when_hidden=0.3)
+    assert "gear1" not in carry.active and out[1] is not None
+    assert sum(T is not None for T in out) == 14  # ends at the 15th frame without a fit (0.5 s at 30 frames/s)
+    carry, _, out = run([(tips_at(0.9), False, False)] + lift, in_view_when_hidden=0.05)
+    assert "gear1" in carry.active and all(T is not None for T in out[1:])
 
 
 def test_no_fingertip_near_the_part_starts_nothing():

@@ -141,7 +141,11 @@ def _trim(a: int, b: int, tgt: int, moving: np.ndarray, f: EnergyFeatures, cfg: 
     # … and then at rest: a part re-found still being pushed home (seen moving for longer than a re-lock takes to
     # converge, half of t̂) ends where that seen motion ends (test_a_part_re_found_still_moving_ends_where_seen)
     seen_moving = int(((e > f.noise_floor[tgt]) & known)[min(settle, b):b].sum())
-    if (ends and a + ends[-1][1] < b and np.all(off_end[min(settle, b - 1) : b] <= relock)
+    # … and re-found within that reach: a part seen again farther from its rest than a re-lock converges from was
+    # seen being pushed home, however briefly (a hurried person's shaft re-found 23 mm above its seat and pushed
+    # home in 0.17 s, ended 0.4 s before it was re-found: test_a_part_re_found_far_from_its_seat_ends_where_seen)
+    refound_far = bool(ends) and a + ends[-1][1] < b and bool(off_end[a + ends[-1][1]] > relock)
+    if (ends and a + ends[-1][1] < b and not refound_far and np.all(off_end[min(settle, b - 1) : b] <= relock)
             and seen_moving < 0.5 * cfg.t_hat_s * fps):
         # lost while still moving, re-found where it then rests: it came to rest inside the loss. At least
         # τ = 2 d / v after it was last seen moving; and a part hidden by the hand is seen again once the hand has
