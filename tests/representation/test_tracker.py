@@ -199,6 +199,25 @@ def test_a_part_at_rest_keeps_its_pose_and_a_moved_one_is_followed(gear_scene, m
     assert refines and trk.valid and errors(trk.T, T_gt, "gear1")[0] < 1.0
 
 
+@pytest.mark.parametrize("converge", [True, False])
+def test_a_part_seen_again_is_converged_in_that_frame(gear_scene, monkeypatch, converge):
+    """Hidden by the hand, the gear is moved 8 mm; seen again, its tracker starts from the held pose: the frame it is
+    valid again, its pose is converged (the longer schedule), not crept towards over the next frames — without that
+    step (the regular schedule alone) the same frame is left millimetres off."""
+    s = gear_scene
+    trk, rgb, depth, box, _ = _tracked_at_rest(s, table_pose(0.5, 0.0, 0.2))
+    for _ in range(2):
+        trk.track(Frame.make(*_cover(rgb, depth, box, 0.0), s.camera.K))
+    assert not trk.valid
+    if not converge:
+        monkeypatch.setattr(trk, "_converge", lambda frame: None)
+    rgb, depth, _, T_gt = s.render(table_pose(0.5 + 0.006, -0.0053, 0.2))
+    trk.track(Frame.make(rgb, depth, s.camera.K))
+    err = errors(trk.T, T_gt, "gear1")[0]
+    assert trk.valid
+    assert err < 0.7 if converge else err > 1.0, err
+
+
 def test_the_motion_model_extrapolates_only_well_seen_fits(gear_scene):
     s = gear_scene
     trk, rgb, depth, box, _ = _tracked_at_rest(s, table_pose(0.5, 0.0, 0.2))

@@ -249,6 +249,17 @@ class PartTracker:
         self.lost_frames = self.hidden_frames = 0
         self.T_prev = None
 
+    def _converge(self, frame: Frame) -> None:
+        """A part seen again after it was hidden or lost is refined to convergence in this frame (the longer schedule
+        of a start from a prior pose), not over the frames that follow: a shaft re-found 9-12 mm high on its weakly
+        seen axis otherwise slid into its hole over 0.2-0.4 s after the hand had let go, a motion that segmentation
+        took for the hand pushing it home (test_a_part_seen_again_is_converged_in_that_frame)."""
+        cfg = self.cfg
+        T = self.refine(frame, self.T, cfg.scales_hint, cfg.thresholds_hint, tracking=True)
+        ev = self.evaluate(frame, T)
+        if ev[0] >= self.quality and ev[1] >= cfg.min_visible:
+            self._finish(frame, T, learn=False, ev=ev)
+
     # ------------------------------------------------------------------ tracking
     def _lambda(self, tracking: bool) -> np.ndarray:
         cfg = self.cfg
@@ -329,6 +340,8 @@ class PartTracker:
         self.hidden_frames = 0
         was_valid, T_before = self.valid, self.T
         self._finish(frame, T, learn=True, ev=ev)
+        if self.valid and not was_valid:
+            self._converge(frame)
         # the constant-velocity prediction only from fits that constrain every direction: a mostly covered part
         # (a mounted shaft with the fingers on its top and its foot in the hole: its axial position unseen) slid
         # 2-3 mm per frame along the axis, each frame extrapolating the last one's slip, 2 cm within a second
