@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from pipeline.bench.execute import rows
 
 
@@ -60,13 +62,14 @@ def test_people_rows_count_a_learn_failure_as_zero_and_ours_per_group():
     from pipeline.bench.people import _group_rows
 
     per_demo = [{"seed": 1, "person": "brisk", "camera": "default", "method": "kinetic_energy", "miou": 0.0,
-                 "recall": 0.0, "chain_correct": False, "learn_error": "procedure 3 ..."},
+                 "recall": 0.0, "chain_correct": 0.0, "learn_error": "procedure 3 ..."},
                 {"seed": 2, "person": "brisk", "camera": "far_flat", "method": "kinetic_energy", "miou": 0.9,
-                 "recall": 1.0, "chain_correct": True, "learn_error": None},
+                 "recall": 1.0, "chain_correct": 5 / 6, "learn_error": None},  # one procedure of six missed
                 {"seed": 1, "person": "brisk", "camera": "default", "method": "pelt", "miou": 0.5, "recall": 0.5},
                 {"seed": 2, "person": "brisk", "camera": "far_flat", "method": "pelt", "miou": 0.6, "recall": 0.6}]
     (row,) = _group_rows(per_demo, "person")
     assert row["group"] == "person=brisk" and row["demos"] == 2
     o = row["methods"]["kinetic_energy"]
-    assert o["miou"] == 0.45 and o["min_miou"] == 0.0 and o["chain_correct"] == 0.5 and o["learn_failures"] == 1
+    assert o["miou"] == 0.45 and o["min_miou"] == 0.0 and o["learn_failures"] == 1
+    assert o["chain_correct"] == pytest.approx(5 / 12)  # the fraction of procedures right, not of demos
     assert [r["group"] for r in _group_rows(per_demo, "camera")] == ["camera=default", "camera=far_flat"]

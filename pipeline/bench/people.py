@@ -116,7 +116,7 @@ def run(seed: int = 0) -> dict:
         pred, err = _learned(demo, _rep_path(plan))
         s = score_segmentation(gt, pred, n, chain=True)
         per_demo.append({**base, "method": OURS, "miou": s.miou, "recall": s.recall,
-                         "chain_correct": bool(s.chain_correct), "learn_error": err,
+                         "chain_correct": float(s.chain_correct), "learn_error": err,
                          "demo_s": n / fps})
         for name in METHODS:
             s = score_segmentation([(g.i_start, g.i_end) for g in gt], segment(name, xs[n_dev + k],
