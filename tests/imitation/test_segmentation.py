@@ -725,26 +725,34 @@ def test_a_part_let_go_ends_before_the_prediction_leaves_with_the_hand():
     assert abs(seg.procedures[-1].i_end - e) <= 6, (seg.procedures[-1].i_end, e)
 
 
+def _lost_then_pushed_home(part, seat, rise_px, push_frames, noise_px, seed):
+    """``part`` carried (min-jerk, 40 frames from frame 30) to ``rise_px`` above ``seat``, hidden by the hand for the
+    second half of that transport (frames 45-70), then seen pushed home in ``push_frames`` and at rest: the single
+    procedure found."""
+    rng = np.random.default_rng(seed)
+    g = LABELS.index(part)
+    T = 30 + 40 + push_frames + 60
+    pixels = np.tile(np.array([REST_UV[lab] for lab in LABELS], float), (T, 1, 1))
+    start, seat = np.array(REST_UV[part], float), np.asarray(seat, float)
+    above = seat + (0.0, -rise_px)
+    pixels[30:70, g] = start + min_jerk(40)[:, None] * (above - start)
+    pixels[70:70 + push_frames, g] = above + np.linspace(0, 1, push_frames)[:, None] * (seat - above)
+    pixels[70 + push_frames:, g] = seat
+    pixels += rng.normal(scale=noise_px, size=pixels.shape)
+    valid = np.ones((T, len(LABELS)), bool)
+    valid[45:70, g] = False
+    pixels[45:70, g] = np.nan
+    (p,) = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig()).procedures
+    return p
+
+
 def test_a_part_re_found_far_from_its_seat_ends_where_seen():
     """A hurried person's shaft, hidden by the hand from its transport to 2 cm above its hole, is seen again there
     and pushed home in 0.17 s (5 frames, shorter than a re-lock's convergence may take): re-found farther from its
     rest than a re-lock reaches (2 × min displacement), that motion is real and the procedure ends where it ends —
     not 0.4 s before the part was seen again."""
-    rng = np.random.default_rng(6)
-    g = LABELS.index("shaft2")
-    T = 30 + 40 + 5 + 60
-    pixels = np.tile(np.array([REST_UV[lab] for lab in LABELS], float), (T, 1, 1))
-    start, seat = np.array(REST_UV["shaft2"], float), np.array(REST_UV["baseplate"], float) + (20.0, -4.0)
-    above = seat + (0.0, -14.0)  # 22 mm above the seat at the default camera (> 2 x 7.9 mm)
-    pixels[30:70, g] = start + min_jerk(40)[:, None] * (above - start)
-    pixels[70:75, g] = above + np.linspace(0, 1, 5)[:, None] * (seat - above)
-    pixels[75:, g] = seat
-    pixels += rng.normal(scale=0.3, size=pixels.shape)
-    valid = np.ones((T, len(LABELS)), bool)
-    valid[45:70, g] = False
-    pixels[45:70, g] = np.nan
-    seg = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig())
-    (p,) = seg.procedures
+    # 22 mm above the seat at the default camera (> 2 x 7.9 mm)
+    p = _lost_then_pushed_home("shaft2", np.array(REST_UV["baseplate"]) + (20.0, -4.0), 14.0, 5, 0.3, seed=6)
     assert p.target == "shaft2" and abs(p.i_end - 75) <= 3, p.i_end
 
 
@@ -752,19 +760,5 @@ def test_a_part_re_found_still_moving_ends_where_seen():
     """gear3 is lost mid-transport and re-found above its seat while the hand still pushes it home (12 px in 0.53 s):
     its motion is seen after the loss, so the procedure ends where that motion ends — not inside the loss, as for
     a part re-found already at rest."""
-    rng = np.random.default_rng(5)
-    g = LABELS.index("gear3")
-    T = 30 + 40 + 16 + 60
-    pixels = np.tile(np.array([REST_UV[lab] for lab in LABELS], float), (T, 1, 1))
-    start, seat = np.array(REST_UV["gear3"], float), np.array(REST_UV["shaft2"], float) + (0.0, -10.0)
-    above = seat + (0.0, -12.0)
-    pixels[30:70, g] = start + min_jerk(40)[:, None] * (above - start)
-    pixels[70:86, g] = above + np.linspace(0, 1, 16)[:, None] * (seat - above)
-    pixels[86:, g] = seat
-    pixels += rng.normal(scale=0.5, size=pixels.shape)
-    valid = np.ones((T, len(LABELS)), bool)
-    valid[45:70, g] = False
-    pixels[45:70, g] = np.nan
-    seg = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig())
-    (p,) = seg.procedures
+    p = _lost_then_pushed_home("gear3", np.array(REST_UV["shaft2"]) + (0.0, -10.0), 12.0, 16, 0.5, seed=5)
     assert p.target == "gear3" and abs(p.i_end - 86) <= 3, p.i_end
