@@ -205,6 +205,7 @@ def rows(result: dict) -> tuple[list[str], list[list]]:
                     *[f"{r['methods'][m]['miou']:.3f}" for m in peers]])
     if "execute" in result:
         for style, v in result["execute"].items():
-            out.append([f"execute {style}", v.get("cases", ""), "", "", "", "", "",
-                        f"{v['successes']}/{v['procedures']}", *[""] * (len(peers) - 1)])
+            # ours only (the peers segment, they do not execute): procedures that succeeded, in ours' column
+            out.append([f"execute {style} (layouts, procedures ok)", v.get("cases", ""),
+                        f"{v['successes']}/{v['procedures']}", "", "", "", "", *[""] * len(peers)])
     return headers, out
