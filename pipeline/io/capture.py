@@ -22,7 +22,7 @@ import numpy as np
 
 from pipeline.errors import UserError
 from pipeline.io.atomic import atomic_dir
-from pipeline.io.recording import write_frame
+from pipeline.io.recording import write_frame, write_index
 
 DEPTH_SCALE_M = 0.0001  # as the simulated recordings: 0.1 mm per unit, 6.5 m at most
 
@@ -60,10 +60,7 @@ def capture(camera, out: Path, seconds: float, force: bool = False, progress: bo
         bar.close()
         if not times:
             raise UserError("no frame was captured")
-        for kind, ext in (("rgb", "jpg"), ("depth", "png")):
-            lines = [f"# {kind} frames: timestamp filename"] + [f"{t:.6f} {kind}/{i:06d}.{ext}"
-                                                                for i, t in enumerate(times)]
-            (tmp / f"{kind}.txt").write_text("\n".join(lines) + "\n")
+        write_index(tmp, len(times), fps, times)
         cam.update(depth_scale=DEPTH_SCALE_M, frames=len(times), depth_unit="metres per unit",
                    camera_frame="OpenCV: x right, y down, z forward")
         (tmp / "camera.json").write_text(json.dumps(cam, indent=2) + "\n")

@@ -77,10 +77,12 @@ def write_frame(folder: Path, i: int, rgb: np.ndarray, depth_m: np.ndarray, scal
         raise OSError(f"could not write frame {i} under {folder}")
 
 
-def write_index(folder: Path, n: int, fps: float) -> None:
+def write_index(folder: Path, n: int, fps: float, times_s=None) -> None:
+    """rgb.txt and depth.txt: frame i at ``times_s[i]`` (default i / fps)."""
+    times_s = [i / fps for i in range(n)] if times_s is None else list(times_s)
     for kind, ext in (("rgb", "jpg"), ("depth", "png")):
         lines = [f"# {kind} frames: timestamp filename"]
-        lines += [f"{i / fps:.6f} {kind}/{i:06d}.{ext}" for i in range(n)]
+        lines += [f"{times_s[i]:.6f} {kind}/{i:06d}.{ext}" for i in range(n)]
         (folder / f"{kind}.txt").write_text("\n".join(lines) + "\n")
 
 

@@ -168,18 +168,11 @@ def solve(T_base_tcp: list[np.ndarray], T_cam_board: list[np.ndarray]) -> tuple[
     mounts = np.asarray([G.invert(Tt) @ T_base_cam @ Tb for Tt, Tb in zip(T_base_tcp, T_cam_board)])
     t_mean = mounts[:, :3, 3].mean(axis=0)
     res_mm = 1000 * float(np.sqrt(np.mean(np.sum((mounts[:, :3, 3] - t_mean) ** 2, axis=1))))
-    R_mean = _mean_rotation(mounts[:, :3, :3])
+    from pipeline.reproduction.observer import mean_pose
+
+    R_mean = mean_pose(mounts)[:3, :3]
     res_deg = math.degrees(float(np.sqrt(np.mean(G.rotation_distance(mounts[:, :3, :3], R_mean) ** 2))))
     return T_base_cam, res_mm, res_deg
-
-
-def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    return R
 
 
 def calibrate(cell, T_base_cam_prior: np.ndarray, cfg: CalibrationConfig | None = None, seed: int = 0,

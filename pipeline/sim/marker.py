@@ -18,6 +18,7 @@ import pybullet as p
 
 from pipeline import geometry as G
 from pipeline.reproduction.calibrate import BOARD
+from pipeline.sim.bullet import set_base_T
 
 _TEXTURE_PX = 1024  # the texture's side (a power of two: PyBullet's renderers crop other sizes)
 _MARGIN_M = 0.01  # white border around the markers
@@ -58,9 +59,7 @@ def mount_board(cell, T_tcp_board: np.ndarray | None = None) -> int:
     p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
 
     def follow() -> None:  # the bracket is rigid: the board is where the TCP link puts it, every control period
-        T_w = robot.link_T_world(robot.tcp_link) @ T_tcp_board
-        p.resetBasePositionAndOrientation(body, T_w[:3, 3].tolist(), G.R_to_quat(T_w[:3, :3])[[1, 2, 3, 0]].tolist(),
-                                          physicsClientId=c)
+        set_base_T(body, robot.link_T_world(robot.tcp_link) @ T_tcp_board, c)
 
     follow()
     robot.add_control_hook(follow)
