@@ -378,14 +378,15 @@ def chain_entry(poses: np.ndarray, valid: np.ndarray, labels: list[str], proc, f
     s = max(1, int(round(SETTLE_S * fps)))
     win = slice(max(0, a - s), min(n_frames, b + s))
     ref_ok = valid[win, jr]
-    if ref_ok.sum() < 3:
-        raise ChainError(f"{proc.reference} (O⊥ of {proc.target}) tracked in only {int(ref_ok.sum())} frames")
-    T_cam_ref = mean_pose(poses[win, jr][ref_ok])
     # a reference placed earlier in this demo (``ref_placed_at``: the end of its own procedure): its consensus pose
-    # on the plate since then (placed_pose; seed 0: shaft2 under gear2 read 48 mm off, and gear3's goal with it)
-    if ref_placed_at is not None:
-        T_placed = placed_pose(poses, valid, labels, jr, ref_placed_at, b, win, s)
-        T_cam_ref = T_placed if T_placed is not None else T_cam_ref
+    # on the plate since then (placed_pose; seed 0: shaft2 under gear2 read 48 mm off, and gear3's goal with it).
+    # It also stands in for a reference hidden through this whole procedure: a thin shaft seen from 1.3 m shows
+    # about 100 px, fewer behind the hand that brings the gear, and the tracker may not hold it there
+    # (test_a_seated_reference_hidden_through_the_procedure_is_taken_from_where_it_was_placed).
+    T_placed = None if ref_placed_at is None else placed_pose(poses, valid, labels, jr, ref_placed_at, b, win, s)
+    if T_placed is None and ref_ok.sum() < 3:
+        raise ChainError(f"{proc.reference} (O⊥ of {proc.target}) tracked in only {int(ref_ok.sum())} frames")
+    T_cam_ref = T_placed if T_placed is not None else mean_pose(poses[win, jr][ref_ok])
     # An axle stands in its hole with 0.2 mm of play: its axis is the baseplate's +Z. The tracker's estimate of a
     # thin shaft's axis can be off by 20° (seed 0, shaft2 under gear2), which would tilt the whole demo in its
     # frame (gear2's start read 85 mm below the plate); take the axis from the plate when the plate is seen.

@@ -100,6 +100,28 @@ def test_a_part_never_seen_moving_borrows_the_shape_of_a_seen_procedure():
         chain_entry(poses, valid, ["baseplate", "gear0"], proc, FPS, shape=seen)
 
 
+def test_a_seated_reference_hidden_through_the_procedure_is_taken_from_where_it_was_placed():
+    """O⊥ is a shaft put on the plate by an earlier procedure and then not seen at all while the gear is brought
+    (a thin part far from the camera, behind the hand): its pose is the one it kept on the plate since it was
+    placed; not knowing where it was placed, a clear error."""
+    poses2, valid2, proc, T_ref_goal = _scene(np.random.default_rng(3))
+    n = len(poses2)
+    T_cam_world = poses2[0, 0] @ G.invert(G.make_T(G.rot_z(0.3), [0.0, 0.0, 0.0]))
+    poses = np.zeros((n, 3, 4, 4))
+    poses[:, 0] = T_cam_world @ G.make_T(G.rot_z(0.1), [-0.05, 0.02, 0.0])  # the plate
+    poses[:, 1:] = poses2
+    valid = np.ones((n, 3), bool)
+    valid[30:, 1] = False  # the shaft, placed by frame 5, is lost before the gear's procedure and never re-found
+    poses[30:, 1] = np.nan
+    proc = SimpleNamespace(target="gear0", reference="shaft1", i_start=proc.i_start, i_end=proc.i_end)
+    labels = ["baseplate", "shaft1", "gear0"]
+    with pytest.raises(ValueError, match="shaft1 .O⊥ of gear0. tracked in only 0 frames"):
+        chain_entry(poses, valid, labels, proc, FPS)
+    e = chain_entry(poses, valid, labels, proc, FPS, ref_placed_at=5)
+    assert np.linalg.norm(e.T_cam_ref[:3, 3] - poses2[0, 0][:3, 3]) < 1e-6
+    assert np.linalg.norm(e.T_ref_target_goal[:3, 3] - T_ref_goal[:3, 3]) < 0.5e-3
+
+
 def test_fill_track_interpolates_rotation_and_position():
     T0, T1 = G.make_T(G.rot_z(0.0), [0, 0, 0]), G.make_T(G.rot_z(1.0), [1, 0, 0])
     Ts = np.stack([T0, T0, T1])
