@@ -762,3 +762,79 @@ def test_a_part_re_found_still_moving_ends_where_seen():
     a part re-found already at rest."""
     p = _lost_then_pushed_home("gear3", np.array(REST_UV["shaft2"]) + (0.0, -10.0), 12.0, 16, 0.5, seed=5)
     assert p.target == "gear3" and abs(p.i_end - 86) <= 3, p.i_end
+
+
+def test_a_part_re_found_far_away_while_another_is_seen_moving_is_not_o_plus():
+    """gear1 is seated; the hand bringing shaft2 covers it for 1 s and the tracker re-finds it 260 px away on a
+    distractor while shaft2 is seen moving: a hidden move of gear1 inside the loss with more energy than shaft2's
+    seen motion. One hand moves one part: shaft2's procedure stays shaft2's, whole, not merged into gear1's."""
+    demo = make_demo(0, disturbances=False)
+    (a2, b2, g1, _), (a3, b3, s2, _) = demo.gt[2], demo.gt[3]
+    j = LABELS.index(g1)
+    pixels, valid = demo.pixels.copy(), demo.valid.copy()
+    l0, l1 = a3 + 15, a3 + 45
+    valid[l0:l1, j] = False
+    pixels[l1:, j] += np.array([250.0, 80.0])  # re-locked on something else
+    pixels[~valid] = np.nan
+    procs = detect_procedures(pixels, valid, LABELS, FPS, KineticEnergyConfig()).procedures
+    assert [p.target for p in procs] == [g[2] for g in demo.gt]
+    got = {p.target: (p.i_start, p.i_end) for p in procs}
+    assert iou(got[s2], (a3, b3)) > 0.9 and iou(got[g1], (a2, b2)) > 0.9
+
+
+def test_a_part_held_still_above_its_hole_then_pushed_in_is_one_procedure():
+    """shaft1 held still 3 s above its hole (longer than continuation_gap_s), then pushed in 13 px in 0.37 s while
+    no other part moves: the same procedure. If another part is seen moving meanwhile (here gear3 carried away and
+    back), the hand has let go of shaft1 and the late push is no continuation; nor after more than hold_s."""
+    order = [(*o[:4], 9.0) if o[0] == "shaft1" else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[1]
+    j, g3 = LABELS.index(tgt), LABELS.index("gear3")
+
+    def with_push(hold_frames, other_moves=False):
+        pixels = demo.pixels.copy()
+        p0 = b + hold_frames
+        pixels[p0 : p0 + 11, j] += min_jerk(11)[:, None] * np.array([0.0, 13.0])
+        pixels[p0 + 11 :, j] += np.array([0.0, 13.0])
+        if other_moves:
+            k = 30
+            out_back = np.r_[min_jerk(k), 1.0 - min_jerk(k)][:, None] * np.array([60.0, 0.0])
+            pixels[b + 10 : b + 10 + 2 * k, g3] += out_back
+        procs = detect_procedures(pixels, demo.valid, LABELS, FPS).procedures
+        return [q for q in procs if q.target == tgt], p0 + 11
+
+    p, end = with_push(90)
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - end) <= 3
+    p, _ = with_push(90, other_moves=True)
+    assert len(p) == 1 and abs(p[0].i_end - b) <= 3
+    p, _ = with_push(int(KineticEnergyConfig().hold_s * FPS) + 30)
+    assert len(p) == 1 and abs(p[0].i_end - b) <= 3
+
+
+def test_a_part_hidden_longer_than_a_procedure_while_nothing_else_moves_moved_then():
+    """gear2 lost as the hand closes on it and re-found seated 7 s later (longer than max_hidden_motion_s: a slow
+    person, no fingertip seen), nothing else moving meanwhile: it moved then, and its procedure spans the loss. With
+    another part seen moving during that loss (gear3 carried out and back), the loss is no evidence: no procedure."""
+    order = [(*o[:4], 9.0) if o[0] == "gear2" else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[4]
+    j, g3 = LABELS.index(tgt), LABELS.index("gear3")
+    cfg = KineticEnergyConfig()
+    l0, l1 = a - 3, a + int(7.0 * FPS)
+    assert l1 - l0 > cfg.max_hidden_motion_s * FPS
+
+    def run_with(other_moves):
+        pixels, valid = demo.pixels.copy(), demo.valid.copy()
+        valid[l0:l1, j] = False
+        pixels[l1:, j] = np.median(pixels[l1:, j], axis=0)  # re-found at rest, the track still from its first frame
+        if other_moves:
+            k = 30
+            pixels[b + 30 : b + 30 + 2 * k, g3] += np.r_[min_jerk(k), 1 - min_jerk(k)][:, None] * np.array([60.0, 0])
+        pixels[~valid] = np.nan
+        return detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
+
+    procs = run_with(False)
+    assert [p.target for p in procs] == [g[2] for g in demo.gt]
+    p = next(q for q in procs if q.target == tgt)
+    assert p.i_start <= a + 15 and p.i_end >= b
+    assert tgt not in [p.target for p in run_with(True)]

@@ -53,9 +53,17 @@ def _find_changepoints(w_total: np.ndarray, threshold: float, pause: int) -> lis
     return _runs(_bridge(w_total > threshold, pause))
 
 
-def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: bool) -> list[tuple[int, int, int]]:
+def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: bool,
+                    observed: np.ndarray | None = None) -> list[tuple[int, int, int]]:
     """Algorithm 1, step 10: O+ = argmax of accumulated (moving) energy; optionally merge consecutive intervals
     with the same O+ (one procedure cut by a pause or a tracking loss: the chain moves each part once).
+
+    ``observed`` (T, n): frames where a part's pixel was measured or followed in the hand. The energy counted for
+    O+ is the one of those frames when any part has some: a motion inferred inside a loss (a part re-found far
+    from where it was lost, occlusion._hidden_moves) is no evidence of which part the hand moved while another
+    part is seen moving then — one hand moves one part. (A gear seated beside the next gear's shaft, hidden by the
+    hand bringing that gear and re-locked 19 cm away on a distractor, would take that gear's interval as its own:
+    test_a_part_re_found_far_away_while_another_is_seen_moving_is_not_o_plus.)
 
     With ``merge``, the chain's assumption is used here too: a part whose procedure is over (a later interval had
     another O+) is placed and does not move again, so it is no O+ candidate; an interval in which only placed
@@ -67,6 +75,8 @@ def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: boo
     placed: set[int] = set()
     for a, b in ivs:
         acc = e_moving[a:b].sum(axis=0)
+        if observed is not None and (seen := (e_moving[a:b] * observed[a:b]).sum(axis=0)).max(initial=0.0) > 0:
+            acc = seen
         if merge:
             acc[list(placed)] = 0.0
             if not acc.max(initial=0.0) > 0:
@@ -82,7 +92,7 @@ def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: boo
 
 
 def _fallback_threshold(w_total: np.ndarray, e_moving: np.ndarray, cfg: KineticEnergyConfig, fps: float, pause: int,
-                        step: float) -> tuple[list[tuple[int, int, int]], float]:
+                        step: float, observed: np.ndarray | None = None) -> tuple[list[tuple[int, int, int]], float]:
     """(intervals of at least t̂, threshold) at the lowest Ŵ with the most such intervals; shorter ones dropped."""
     best: list[tuple[int, int, int]] = []
     best_thr = 0.0
@@ -90,7 +100,7 @@ def _fallback_threshold(w_total: np.ndarray, e_moving: np.ndarray, cfg: KineticE
         ivs = [(a, b) for a, b in _find_changepoints(w_total, k * step, pause) if (b - a) / fps >= cfg.t_hat_s]
         if not ivs:
             break
-        found = _assign_targets(ivs, e_moving, cfg.merge_same_target)
+        found = _assign_targets(ivs, e_moving, cfg.merge_same_target, observed)
         if len(found) > len(best):
             best, best_thr = found, k * step
     return best, best_thr
@@ -238,6 +248,10 @@ def detect_procedures(
     f = energy_features(pixels, valid, fps, cfg, mass)
     T, n = f.energy.shape
     masks = [_motion_mask(f, j, cfg, fps, float(mass[j])) for j in range(n)]
+    # again with what the other parts do: a part's motion goes on after a long hold only while no other part moves
+    kept = np.stack([k for k, _, _ in masks], axis=1)
+    masks = [_motion_mask(f, j, cfg, fps, float(mass[j]), others=np.delete(kept, j, axis=1).any(axis=1))
+             for j in range(n)]
     moving = np.stack([k for k, _, _ in masks], axis=1)
     cleaned = np.where(np.stack([r for _, r, _ in masks], axis=1), 0.0, f.energy) + np.stack([e for *_, e in masks], 1)
     e_moving = cleaned * moving
@@ -251,11 +265,13 @@ def detect_procedures(
     # noise, so every frame is active and one demo-long interval passes the t̂ test. W̄ here is exactly 0 at rest,
     # so we start at Ŵ = 0 (strict >) and step by a fraction of max(W̄), which needs no positive minimum.
     pause, step = int(round(cfg.min_pause_s * fps)), cfg.threshold_step_fraction * w_total.max()
+    observed = np.asarray(valid, bool) & np.isfinite(np.asarray(pixels, float)).all(axis=2)
     accepted: list[tuple[int, int, int]] | None = None
     threshold = 0.0
     for k in range(int(np.ceil(1.0 / cfg.threshold_step_fraction))):
         threshold = k * step
-        found = _assign_targets(_find_changepoints(w_total, threshold, pause), e_moving, cfg.merge_same_target)
+        found = _assign_targets(_find_changepoints(w_total, threshold, pause), e_moving, cfg.merge_same_target,
+                                observed)
         if not found:
             break
         if all((b - a) / fps >= cfg.t_hat_s for a, b, _ in found):  # steps 6–9
@@ -266,14 +282,13 @@ def detect_procedures(
         # corrected) makes the paper's rule fail outright. By the paper's assumption 2 an interval shorter than
         # t̂ is never a procedure, so drop such bursts: take the lowest threshold that keeps the most intervals
         # of at least t̂, and warn.
-        accepted, threshold = _fallback_threshold(w_total, e_moving, cfg, fps, pause, step)
+        accepted, threshold = _fallback_threshold(w_total, e_moving, cfg, fps, pause, step, observed)
         if not accepted:
             raise SegmentationError(f"no energy threshold gives procedures that last >= t̂ = {cfg.t_hat_s} s")
         log.warning("no energy threshold gives only intervals >= t̂ = %.2f s; kept the %d longer ones at Ŵ = %.3g "
                     "and dropped shorter bursts (tracking artefacts)", cfg.t_hat_s, len(accepted), threshold)
     if cfg.trim_to_target:
-        measured = np.asarray(valid, bool) & np.isfinite(np.asarray(pixels, float)).all(axis=2)
-        accepted = [_trim(a, b, tgt, moving, f, cfg, fps, predicted, measured) for a, b, tgt in accepted]
+        accepted = [_trim(a, b, tgt, moving, f, cfg, fps, predicted, observed) for a, b, tgt in accepted]
     s = int(round(cfg.settle_s * fps))
     procedures: list[Procedure] = []
     for a, b, tgt in accepted:

@@ -74,6 +74,11 @@ class KineticEnergyConfig:
     max_hidden_motion_s: float = 6.0
     # a far motion shorter than t̂ this soon after a kept motion of the same part continues it (_motion_mask)
     continuation_gap_s: float = 2.0
+    # … or up to this long after it while no other part moved: a person holds a part still above its hole before
+    # inserting it (the population's slowest: a 1 s stop, a 1.2 s hold, 1.6 s of corrections, ~3.8 s; a
+    # hesitant person's shaft held 3 s 3.5 cm above its hole, then pushed in 2 cm in 0.4 s:
+    # test_a_part_held_still_above_its_hole_then_pushed_in_is_one_procedure)
+    hold_s: float = 6.0
     # release → the part seen again as the hand withdraws: 0.4-0.45 s in the simulated demos (_trim;
     # test_o_plus_re_found_a_re_lock_away_from_its_rest_still_ends_inside_the_loss)
     hand_clearance_s: float = 0.4
@@ -101,7 +106,7 @@ class KineticEnergyConfig:
         if not self.px_per_m > 0:
             raise ValueError(f"KineticEnergyConfig.px_per_m must be > 0, got {self.px_per_m!r}")
         for name in ("min_floor_fraction", "min_pause_s", "min_displacement_m", "proximity_tie_m", "coaxial_m",
-                     "continuation_gap_s", "hand_grasp_s", "hand_release_s"):
+                     "continuation_gap_s", "hold_s", "hand_grasp_s", "hand_release_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"KineticEnergyConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 < self.threshold_step_fraction < 1:

@@ -75,8 +75,8 @@ def _loss_after(known: np.ndarray, i: int) -> int:
     return i + int(seen[0]) if len(seen) else len(known)
 
 
-def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float,
-                 mass: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float, mass: float = 1.0,
+                 others: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Kept motion runs, rejected runs and energy inferred inside losses of part j, each shape (T,).
 
     A run of energy above the part's noise floor is a motion only if it is seen for >= t̂ (the paper's assumption 2:
@@ -152,7 +152,12 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         # the part where it is re-found (a gear seen lowered 1.4 cm onto its shaft, then hidden by the hand and
         # re-found 1.4 cm lower still:
         # test_a_short_motion_lost_while_moving_continues_the_procedure_to_where_the_part_is_re_found)
-        if not ok and last_end is not None and a - last_end <= cfg.continuation_gap_s * fps:
+        # … or later, up to hold_s, while no other part is seen moving (``others`` (T,): another part's kept motion):
+        # the hand still holds this part, however long it holds it still (a person waiting above the hole)
+        soon = last_end is not None and a - last_end <= cfg.continuation_gap_s * fps
+        held = (last_end is not None and others is not None and a - last_end <= cfg.hold_s * fps
+                and not others[last_end:b].any())
+        if not ok and (soon or held):
             far = CONTINUATION_FACTOR * cfg.min_displacement_px
             ok = bool(disp >= far or np.linalg.norm(p_left - last_left) >= far)
         if ok:
@@ -173,13 +178,13 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         fill[b : b + k_out] = f.energy[b - 1, j] * (np.arange(k_out, 0, -1) / (k_out + 1)) ** 2
         keep[b : b + k_out] = True
     if cfg.infer_in_losses:
-        for a, b, e in _hidden_moves(f, j, keep, cfg, fps, mass):
+        for a, b, e in _hidden_moves(f, j, keep, cfg, fps, mass, others):
             keep[a:b], fill[a:b] = True, e
     return keep, reject, fill
 
 
 def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnergyConfig, fps: float,
-                  mass: float) -> list[tuple[int, int, float]]:
+                  mass: float, others: np.ndarray | None = None) -> list[tuple[int, int, float]]:
     """(start, end, energy) of motions of part j that happened inside a loss: the part rested before it (no kept
     run ends where the loss begins; a kept run where it is re-found may reach back into the loss, not over all of
     it), and is re-found >= HIDDEN_MOVE_FACTOR × min_displacement_px from where it was lost — farther than the
@@ -188,7 +193,10 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
     short for both holds no move: the tracker re-initialised a covered part 27 cm off for a moment,
     test_a_loss_too_short_for_the_hand_to_move_the_part_holds_no_hidden_move), at the constant speed that covers the
     distance in that time (for the "power" form, no speed is known: the noise floor). A loss longer than
-    ``max_hidden_motion_s`` is no evidence of when the part moved: skipped.
+    ``max_hidden_motion_s`` is no evidence of when the part moved, unless no other part is seen moving during it
+    (``others`` (T,): another part's kept motion): one hand moves one part, so it was this one (a slow person's gear
+    lost as the hand closed on it and re-found seated 9.9 s later, nothing else moving: without it no procedure
+    at all; test_a_part_hidden_longer_than_a_procedure_while_nothing_else_moves_moved_then).
     Glimpses — the part seen for less than t̂ between two losses — are part of the loss: no rest is read from
     them (a gear lowered 3.5 cm onto its seat under the hand and glimpsed for 0.27 s and 0.1 s on the way down: no
     single loss moved it 2.4 cm, and its procedure would end 2.2 s early;
@@ -201,7 +209,8 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
             lost[a:b] = True
     out = []
     for l0, l1 in _runs(lost):
-        if l0 == 0 or l1 >= len(known) or keep[l0 - 1] or (l1 - l0) > cfg.max_hidden_motion_s * fps:
+        alone = others is not None and not others[l0:l1].any()
+        if l0 == 0 or l1 >= len(known) or keep[l0 - 1] or ((l1 - l0) > cfg.max_hidden_motion_s * fps and not alone):
             continue
         if keep[l1] and keep[l0:l1].all():  # seen moving as it is re-found, inferred back over the whole loss
             continue
