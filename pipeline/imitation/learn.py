@@ -141,6 +141,36 @@ def check_chain(procs) -> None:
                             f"{found}")
 
 
+# A part that ends this far from where it started was moved: farther than a tracker re-lock (~1 cm) or a hand bump
+# (~6 mm) shifts a resting part, closer than any seat is to a part's place on the table (≥ 5 cm)
+UNSEEN_MOVE_M = 0.03
+
+
+def check_unmoved(procs, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float) -> None:
+    """UserError when a part that no procedure moves rests at the end of the demo UNSEEN_MOVE_M or more from where
+    it rested at its start: it was moved, but its motion was never seen (hidden in the hand, or lost by the tracker),
+    and a skill without it would leave it out of the assembly. Start and end: the median position (camera frame) of
+    its first and last second of tracked frames (tests/imitation/test_learn.py::
+    test_a_part_moved_without_a_procedure_is_named_with_its_times)."""
+    moved = {p.target for p in procs}
+    s = max(1, int(round(fps)))
+    for j, name in enumerate(labels):
+        ok = np.flatnonzero(np.asarray(valid)[:, j])
+        if name in moved or len(ok) < 2 * s:
+            continue
+        pos = np.asarray(poses)[:, j, :3, 3]
+        p0, p1 = np.median(pos[ok[:s]], axis=0), np.median(pos[ok[-s:]], axis=0)
+        if np.linalg.norm(p1 - p0) < UNSEEN_MOVE_M:
+            continue
+        near0 = ok[np.linalg.norm(pos[ok] - p0, axis=1) < 0.01]
+        near1 = ok[np.linalg.norm(pos[ok] - p1, axis=1) < 0.01]
+        last0 = int(near0[-1]) if len(near0) else int(ok[0])
+        first1 = int(near1[near1 > last0][0]) if (near1 > last0).any() else int(ok[-1])
+        raise UserError(f"{name} ends {np.linalg.norm(p1 - p0):.2f} m from where it started (seen there until "
+                        f"{last0 / fps:.1f} s, at its new place from {first1 / fps:.1f} s) but no motion of it was "
+                        f"found: it was moved out of the camera's sight; record the demo again with it in view")
+
+
 def shape_donor(proc, seen: list):
     """The seen procedure whose path lends its shape to ``proc`` (unseen in its own motion): one of the same kind of
     part onto the same kind of support (a gear onto a shaft), else the same kind of part, else any; the longest of
@@ -197,6 +227,7 @@ def learn(demo_dir: Path, out: Path, cfg: LearnConfig | None = None, force: bool
             log.info("O⊥ of %s: %s by pixel energy+proximity, %s in 3-D", q.target, by_pixels.get(q.target),
                      q.reference)
     check_chain(procs)
+    check_unmoved(procs, rep.poses, rep.valid, labels, fps)
     K = rec.camera.K
     procedures: list[SkillProcedure] = []
     rows = []

@@ -22,7 +22,7 @@ from pipeline.imitation.chain import (
 )
 from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
-from pipeline.imitation.learn import check_chain
+from pipeline.imitation.learn import check_chain, check_unmoved
 from pipeline.imitation.skill import Skill, SkillProcedure, load_skill
 from pipeline.representation.hand import fingertips_in_frame
 
@@ -120,6 +120,23 @@ def test_a_seated_reference_hidden_through_the_procedure_is_taken_from_where_it_
     e = chain_entry(poses, valid, labels, proc, FPS, ref_placed_at=5)
     assert np.linalg.norm(e.T_cam_ref[:3, 3] - poses2[0, 0][:3, 3]) < 1e-6
     assert np.linalg.norm(e.T_ref_target_goal[:3, 3] - T_ref_goal[:3, 3]) < 0.5e-3
+
+
+def test_a_part_moved_without_a_procedure_is_named_with_its_times():
+    """gear0 rests, is lost for 10 s and is found 20 cm away, seated, with no procedure for it: a clear error naming
+    it and when it was last seen where it started; a resting part whose track drifts 1 cm is no such move."""
+    n, fps = 600, 30.0
+    poses = np.tile(np.eye(4), (n, 2, 1, 1))
+    poses[:, 1, :3, 3] = [0.1, 0.0, 0.9]
+    poses[300:, 1, :3, 3] = [-0.1, 0.0, 0.9]
+    valid = np.ones((n, 2), bool)
+    valid[200:300, 1] = False
+    with pytest.raises(UserError, match=r"gear0 ends 0.20 m from where it started \(seen there until 6.6 s, at its "
+                                        r"new place from 10.0 s\)"):
+        check_unmoved([], poses, valid, ["baseplate", "gear0"], fps)
+    check_unmoved([SimpleNamespace(target="gear0")], poses, valid, ["baseplate", "gear0"], fps)  # it has one
+    poses[300:, 1, :3, 3] = [0.11, 0.0, 0.9]
+    check_unmoved([], poses, valid, ["baseplate", "gear0"], fps)
 
 
 def test_fill_track_interpolates_rotation_and_position():
