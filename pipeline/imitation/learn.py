@@ -148,7 +148,8 @@ UNSEEN_MOVE_M = 0.03
 
 def check_unmoved(procs, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float) -> None:
     """UserError when a part that no procedure moves rests at the end of the demo UNSEEN_MOVE_M or more from where
-    it rested at its start: it was moved, but its motion was never seen (hidden in the hand, or lost by the tracker),
+    it rested at its start: it was moved, but not in a procedure of its own (hidden in the hand, lost by the tracker,
+    or carried while another part moved),
     and a skill without it would leave it out of the assembly. Start and end: the median position (camera frame) of
     its first and last second of tracked frames (tests/imitation/test_learn.py::
     test_a_part_moved_without_a_procedure_is_named_with_its_times)."""
@@ -166,9 +167,12 @@ def check_unmoved(procs, poses: np.ndarray, valid: np.ndarray, labels: list[str]
         near1 = ok[np.linalg.norm(pos[ok] - p1, axis=1) < 0.01]
         last0 = int(near0[-1]) if len(near0) else int(ok[0])
         first1 = int(near1[near1 > last0][0]) if (near1 > last0).any() else int(ok[-1])
+        seen_between = int(((ok > last0) & (ok < first1)).sum())
+        how = (f"it was tracked in {seen_between} frames on the way, while another part moved: one part at a time, "
+               "please" if seen_between >= s else "it was moved out of the camera's sight")
         raise UserError(f"{name} ends {np.linalg.norm(p1 - p0):.2f} m from where it started (seen there until "
-                        f"{last0 / fps:.1f} s, at its new place from {first1 / fps:.1f} s) but no motion of it was "
-                        f"found: it was moved out of the camera's sight; record the demo again with it in view")
+                        f"{last0 / fps:.1f} s, at its new place from {first1 / fps:.1f} s) but no procedure of its "
+                        f"own was found: {how}; record the demo again")
 
 
 def shape_donor(proc, seen: list):

@@ -135,6 +135,10 @@ def test_a_part_moved_without_a_procedure_is_named_with_its_times():
                                         r"new place from 10.0 s\)"):
         check_unmoved([], poses, valid, ["baseplate", "gear0"], fps)
     check_unmoved([SimpleNamespace(target="gear0")], poses, valid, ["baseplate", "gear0"], fps)  # it has one
+    valid[200:300, 1] = True  # seen on its way (beside another part's procedure): said so
+    poses[200:300, 1, :3, 3] = np.linspace([0.1, 0.0, 0.9], [-0.1, 0.0, 0.9], 100)
+    with pytest.raises(UserError, match="tracked in 9[0-9] frames on the way, while another part moved"):
+        check_unmoved([], poses, valid, ["baseplate", "gear0"], fps)
     poses[300:, 1, :3, 3] = [0.11, 0.0, 0.9]
     check_unmoved([], poses, valid, ["baseplate", "gear0"], fps)
 
