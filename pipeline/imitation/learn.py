@@ -149,9 +149,8 @@ UNSEEN_MOVE_M = 0.03
 def check_unmoved(procs, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float) -> None:
     """UserError when a part that no procedure moves rests at the end of the demo UNSEEN_MOVE_M or more from where
     it rested at its start: it was moved, but not in a procedure of its own (hidden in the hand, lost by the tracker,
-    or carried while another part moved),
-    and a skill without it would leave it out of the assembly. Start and end: the median position (camera frame) of
-    its first and last second of tracked frames (tests/imitation/test_learn.py::
+    or carried while another part moved), and a skill without it would leave it out of the assembly. Start and end:
+    the median position (camera frame) of its first and last second of tracked frames (tests/imitation/test_learn.py::
     test_a_part_moved_without_a_procedure_is_named_with_its_times)."""
     moved = {p.target for p in procs}
     s = max(1, int(round(fps)))
