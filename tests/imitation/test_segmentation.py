@@ -838,3 +838,31 @@ def test_a_part_hidden_longer_than_a_procedure_while_nothing_else_moves_moved_th
     p = next(q for q in procs if q.target == tgt)
     assert p.i_start <= a + 15 and p.i_end >= b
     assert tgt not in [p.target for p in run_with(True)]
+
+
+def test_a_held_part_pushed_in_under_the_hand_moved_inside_the_loss():
+    """shaft1 carried above its hole (seen), held still there 1.7 s, then pushed in under the hand (lost 1 s) and
+    re-found 12 px lower — less than a hidden move of a resting part needs (HIDDEN_MOVE_FACTOR), more than a seen
+    continuation does: still in the hand, it went on moving inside the loss. A 6 px offset (a re-lock) is not."""
+    order = [(*o[:4], 3.0) if o[0] == "shaft1" else o for o in ORDER]
+    demo = make_demo(0, disturbances=False, order=order)
+    a, b, tgt, _ = demo.gt[1]
+    j = LABELS.index(tgt)
+    cfg = KineticEnergyConfig()
+    assert 2.0 * cfg.min_displacement_px < 12.0 < 3.0 * cfg.min_displacement_px
+
+    def with_push(push_px):
+        pixels, valid = demo.pixels.copy(), demo.valid.copy()
+        l0, l1 = b + 50, b + 80
+        pixels[b + 20 : l0, j] = np.median(pixels[b + 20 : l0, j], axis=0)  # held still, the track still too
+        pixels[l1:, j] = np.median(pixels[l1:, j], axis=0) + np.array([0.0, push_px])  # re-found at rest
+        valid[l0:l1, j] = False
+        pixels[~valid] = np.nan
+        procs = detect_procedures(pixels, valid, LABELS, FPS, cfg).procedures
+        return [q for q in procs if q.target == tgt], l0, l1
+
+    p, l0, l1 = with_push(12.0)
+    clearance = int(round(cfg.hand_clearance_s * FPS))
+    assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - (l1 - clearance)) <= 1
+    p, _, _ = with_push(6.0)
+    assert len(p) == 1 and abs(p[0].i_end - b) <= 3

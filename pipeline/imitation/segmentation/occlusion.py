@@ -214,10 +214,19 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
             continue
         if keep[l1] and keep[l0:l1].all():  # seen moving as it is re-found, inferred back over the whole loss
             continue
+        # … still in the hand as it is lost (its own motion ended soon before, or it was held still since with
+        # nothing else moving, as _motion_mask's continuation): a shorter shift is its procedure going on, as a seen
+        # one would be (CONTINUATION_FACTOR), and no grasp comes first (a shaft held above its hole, pushed 3.5 cm
+        # in under the hand and re-found 2.3 cm lower, the tracker holding it high:
+        # test_a_held_part_pushed_in_under_the_hand_moved_inside_the_loss)
+        ended = np.flatnonzero(keep[:l0])
+        k = int(ended[-1]) + 1 if len(ended) else None
+        held = k is not None and (l0 - k <= cfg.continuation_gap_s * fps or (
+            others is not None and l1 - k <= cfg.hold_s * fps and not others[k:l1].any()))
         d = float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - _rest_position(pos, l0 - s, l0)))
-        if not d >= HIDDEN_MOVE_FACTOR * cfg.min_displacement_px:
+        if not d >= (CONTINUATION_FACTOR if held else HIDDEN_MOVE_FACTOR) * cfg.min_displacement_px:
             continue
-        start, end = l0 + _grasp_frames(cfg, fps), l1 - clear
+        start, end = l0 + (0 if held else _grasp_frames(cfg, fps)), l1 - clear
         if end <= start:  # no time for the hand to close on it, move it and withdraw: a re-initialisation elsewhere
             continue
         v = np.array([[d / ((end - start) / fps), 0.0]])
