@@ -154,11 +154,12 @@ def check_unmoved(procs, poses: np.ndarray, valid: np.ndarray, labels: list[str]
     test_a_part_moved_without_a_procedure_is_named_with_its_times)."""
     moved = {p.target for p in procs}
     s = max(1, int(round(fps)))
+    valid, positions = np.asarray(valid, bool), np.asarray(poses)[..., :3, 3]
     for j, name in enumerate(labels):
-        ok = np.flatnonzero(np.asarray(valid)[:, j])
+        ok = np.flatnonzero(valid[:, j])
         if name in moved or len(ok) < 2 * s:
             continue
-        pos = np.asarray(poses)[:, j, :3, 3]
+        pos = positions[:, j]
         p0, p1 = np.median(pos[ok[:s]], axis=0), np.median(pos[ok[-s:]], axis=0)
         if np.linalg.norm(p1 - p0) < UNSEEN_MOVE_M:
             continue

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline import geometry as G
+from pipeline.reproduction.observer import mean_pose
 
 log = logging.getLogger(__name__)
 
@@ -168,8 +169,6 @@ def solve(T_base_tcp: list[np.ndarray], T_cam_board: list[np.ndarray]) -> tuple[
     mounts = np.asarray([G.invert(Tt) @ T_base_cam @ Tb for Tt, Tb in zip(T_base_tcp, T_cam_board)])
     t_mean = mounts[:, :3, 3].mean(axis=0)
     res_mm = 1000 * float(np.sqrt(np.mean(np.sum((mounts[:, :3, 3] - t_mean) ** 2, axis=1))))
-    from pipeline.reproduction.observer import mean_pose
-
     R_mean = mean_pose(mounts)[:3, :3]
     res_deg = math.degrees(float(np.sqrt(np.mean(G.rotation_distance(mounts[:, :3, :3], R_mean) ** 2))))
     return T_base_cam, res_mm, res_deg

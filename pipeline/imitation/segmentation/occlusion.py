@@ -75,6 +75,17 @@ def _loss_after(known: np.ndarray, i: int) -> int:
     return i + int(seen[0]) if len(seen) else len(known)
 
 
+def _still_in_hand(k: int | None, i: int, until: int, others: np.ndarray | None, cfg: KineticEnergyConfig,
+                   fps: float) -> bool:
+    """Part whose own kept motion ended at frame ``k`` is still held by the hand at frame ``i``: within
+    ``continuation_gap_s``, or within ``hold_s`` while no other part is seen moving from ``k`` to ``until``
+    (``others`` (T,): another part's kept motion; one hand moves one part). False without an earlier motion."""
+    if k is None:
+        return False
+    return i - k <= cfg.continuation_gap_s * fps or (
+        others is not None and i - k <= cfg.hold_s * fps and not others[k:until].any())
+
+
 def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float, mass: float = 1.0,
                  others: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Kept motion runs, rejected runs and energy inferred inside losses of part j, each shape (T,).
@@ -154,10 +165,7 @@ def _motion_mask(f: EnergyFeatures, j: int, cfg: KineticEnergyConfig, fps: float
         # test_a_short_motion_lost_while_moving_continues_the_procedure_to_where_the_part_is_re_found)
         # … or later, up to hold_s, while no other part is seen moving (``others`` (T,): another part's kept motion):
         # the hand still holds this part, however long it holds it still (a person waiting above the hole)
-        soon = last_end is not None and a - last_end <= cfg.continuation_gap_s * fps
-        held = (last_end is not None and others is not None and a - last_end <= cfg.hold_s * fps
-                and not others[last_end:b].any())
-        if not ok and (soon or held):
+        if not ok and _still_in_hand(last_end, a, b, others, cfg, fps):
             far = CONTINUATION_FACTOR * cfg.min_displacement_px
             ok = bool(disp >= far or np.linalg.norm(p_left - last_left) >= far)
         if ok:
@@ -220,9 +228,7 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
         # in under the hand and re-found 2.3 cm lower, the tracker holding it high:
         # test_a_held_part_pushed_in_under_the_hand_moved_inside_the_loss)
         ended = np.flatnonzero(keep[:l0])
-        k = int(ended[-1]) + 1 if len(ended) else None
-        held = k is not None and (l0 - k <= cfg.continuation_gap_s * fps or (
-            others is not None and l1 - k <= cfg.hold_s * fps and not others[k:l1].any()))
+        held = _still_in_hand(int(ended[-1]) + 1 if len(ended) else None, l0, l1, others, cfg, fps)
         d = float(np.linalg.norm(_rest_position(pos, l1, l1 + s) - _rest_position(pos, l0 - s, l0)))
         if not d >= (CONTINUATION_FACTOR if held else HIDDEN_MOVE_FACTOR) * cfg.min_displacement_px:
             continue
