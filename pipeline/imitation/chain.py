@@ -253,8 +253,99 @@ def resolve_chain(procs: list, poses: np.ndarray, valid: np.ndarray, labels: lis
     again = refine_references(merged, poses, valid, labels, fps, bounds)
     # at a merged end the support may be hidden (a gear around it): of the two answers keep the tighter support,
     # the same rule refine_references applies among candidates
-    return [b if box_volume(bounds, b.reference) <= box_volume(bounds, a.reference) else a
-            for a, b in zip(merged, again)]
+    chain = [b if box_volume(bounds, b.reference) <= box_volume(bounds, a.reference) else a
+             for a, b in zip(merged, again)]
+    # then the ends of insertions the hole hid (hidden_insertion_end), each up to the next procedure's start
+    starts = sorted(int(p.i_start) for p in chain)
+    out = []
+    for p in chain:
+        until = next((a for a in starts if a > int(p.i_start)), len(valid))
+        e = hidden_insertion_end(p, poses, valid, labels, fps, until)
+        out.append(dataclasses.replace(p, i_end=e, t_end=e / fps) if e != int(p.i_end) else p)
+    return out
+
+
+# A hole hides what goes into it: the tracker sees a shaft's bottom stop at the plate's top (its model is the whole
+# shaft, the plate in front of its lower part is not), 10 mm above the seat, while the hand pushes it home.
+RIM_MIN_M = 0.003  # a rim this high above the seat around O+'s footprint hides the end of its insertion
+RIM_RING_M = 0.003  # how far beyond O+'s radius that rim is looked for in O⊥'s CAD
+MIN_APPROACH_M_S = 0.005  # slower than this towards the seat as the track stopped: no evidence it went on
+# A hand comes to rest smoothly (minimum jerk): with d to go at speed v the time left is 2 d / v if it slowed evenly,
+# 3 d / v over the stroke's last tenth; 2.2 a third of the stroke from home (a 35 mm insertion's last 10 mm), and the
+# speed read over the 0.1 s before is a little higher than at that point
+SMOOTH_STOP = 2.5
+
+
+@functools.lru_cache(maxsize=32)
+def rim_height(target: str, reference: str) -> float:
+    """Height (m) above ``target``'s CAD seat on ``reference`` of the reference's surface just around the target's
+    footprint: the depth of the hole it goes into (a shaft: 10 mm of plate; a gear onto a shaft: 0)."""
+    import trimesh
+
+    spec = load_assembly()
+    if target not in spec.parts or reference not in spec.parts:
+        return 0.0
+    T = G.invert(spec.T_base_part_mounted(target)) @ spec.T_base_part_mounted(reference)
+    v_ref = G.transform_points(T, np.asarray(trimesh.load(spec.parts[reference].mesh, force="mesh").vertices))
+    v_tgt = np.asarray(trimesh.load(spec.parts[target].mesh, force="mesh").vertices)
+    r = float(np.linalg.norm(v_tgt[:, :2], axis=1).max())
+    d = np.linalg.norm(v_ref[:, :2], axis=1)
+    ring = (d >= r) & (d <= r + RIM_RING_M)
+    return max(0.0, float(v_ref[ring, 2].max())) if ring.any() else 0.0
+
+
+def hidden_insertion_end(proc, poses: np.ndarray, valid: np.ndarray, labels: list[str], fps: float,
+                         until: int) -> int:
+    """The end of ``proc`` when O+'s track stopped at the mouth of the hole it goes into: on O⊥'s axis (within
+    ``SNAP_LATERAL_M``), above its CAD seat by at least ``RIM_MIN_M`` and at most the rim's height (rim_height) plus
+    that, and coming down as it stopped. The part went on out of sight (a shaft's track stops at the plate's top
+    while the hand pushes it the last 10 mm home in 0.1-0.8 s); at the speed v it came down with, coming smoothly
+    to rest at the seat, that takes τ = SMOOTH_STOP d / v after the track stopped. The end moves there, but not
+    past ``until`` (the next
+    procedure's start) nor past the first frame O+ is seen within RIM_MIN_M of its seat
+    (tests/imitation/test_learn.py::test_a_shaft_whose_track_stops_at_its_hole_ends_when_pushed_home)."""
+    labels = list(labels)
+    b = int(proc.i_end)
+    rim = rim_height(proc.target, proc.reference)
+    if rim < RIM_MIN_M or proc.reference not in labels:
+        return b
+    jt, jr = labels.index(proc.target), labels.index(proc.reference)
+    s = max(1, int(round(SETTLE_S * fps)))
+    win = np.arange(max(0, int(proc.i_start) - s), min(len(valid), b + 3 * s))
+    ref_ok = win[valid[win, jr]]
+    if len(ref_ok) < 3:
+        return b
+    spec = load_assembly()
+    T_cam_seat = (mean_pose(poses[ref_ok, jr]) @ G.invert(spec.T_base_part_mounted(proc.reference))
+                  @ spec.T_base_part_mounted(proc.target))
+    before = np.arange(max(0, b - int(round(fps))), b)
+    before = before[valid[before, jt]]
+    if len(before) < 4 or before[-1] < b - s:
+        return b
+    x = G.transform_points(G.invert(T_cam_seat), poses[before, jt, :3, 3])
+    d = float(np.median(x[-3:, 2]))
+    if not (RIM_MIN_M <= d <= rim + RIM_MIN_M) or np.linalg.norm(np.median(x[-3:, :2], axis=0)) > SNAP_LATERAL_M:
+        return b
+    # where the track stopped: the first frame after the last one more than a millimetre above where it stays; the
+    # speed it came down with: over the last 0.1 s or more before that (the hand hides the part on and off there:
+    # from the last frame seen before such a gap)
+    above = np.flatnonzero(x[:, 2] > d + 0.001)
+    if not len(above):
+        return b
+    k = min(int(above[-1]) + 1, len(before) - 1)
+    k0 = max(0, int(np.searchsorted(before, before[k] - max(1, round(0.1 * fps)), side="right")) - 1)
+    dt = (before[k] - before[k0]) / fps
+    v = (x[k0, 2] - x[k, 2]) / dt if dt > 0 else 0.0
+    if v < MIN_APPROACH_M_S:
+        return b
+    end = min(int(round(before[k] + SMOOTH_STOP * d / v * fps)), int(until))
+    after = np.arange(b, min(end, len(valid)))
+    after = after[valid[after, jt]]
+    if len(after):
+        home = G.transform_points(G.invert(T_cam_seat), poses[after, jt, :3, 3])[:, 2] < RIM_MIN_M
+        if home.any():
+            end = min(end, int(after[np.argmax(home)]) + 1)
+    return max(b, end)
 
 
 def procedure_chain(rep, fps: float, config=None, K=None) -> tuple:

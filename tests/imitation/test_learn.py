@@ -14,6 +14,7 @@ from pipeline.errors import UserError
 from pipeline.imitation.chain import (
     chain_entry,
     fill_track,
+    hidden_insertion_end,
     mean_pose,
     one_move_per_part,
     refine_references,
@@ -24,6 +25,7 @@ from pipeline.imitation.dmp import CartesianDMP
 from pipeline.imitation.grasp import grasp_from_demo
 from pipeline.imitation.learn import check_chain, check_unmoved
 from pipeline.imitation.skill import Skill, SkillProcedure, load_skill
+from pipeline.product import load_assembly
 from pipeline.representation.hand import fingertips_in_frame
 
 K = G.intrinsics_matrix(600.0, 600.0, 319.5, 239.5)
@@ -120,6 +122,50 @@ def test_a_seated_reference_hidden_through_the_procedure_is_taken_from_where_it_
     e = chain_entry(poses, valid, labels, proc, FPS, ref_placed_at=5)
     assert np.linalg.norm(e.T_cam_ref[:3, 3] - poses2[0, 0][:3, 3]) < 1e-6
     assert np.linalg.norm(e.T_ref_target_goal[:3, 3] - T_ref_goal[:3, 3]) < 0.5e-3
+
+
+def _shaft_into_its_hole(insert_s: float, rng, noise_m=0.0003):
+    """The plate seen from 0.9 m; shaft1 held 35 mm above its seat, pushed home in ``insert_s`` (min-jerk), the
+    track stopping where its bottom meets the plate's top (10 mm above the seat) and staying there."""
+    spec = load_assembly()
+    T_cam_plate = G.make_T(G.axis_angle_to_R([1, 0, 0], np.radians(-120)), [0.0, 0.1, 0.9])
+    T_seat = spec.T_base_part_mounted("shaft1")
+    n, a = 200, 60
+    b_true = a + int(round(insert_s * FPS))
+    poses = np.tile(T_cam_plate, (n, 2, 1, 1))
+    h_true = 0.035 * (1 - _min_jerk(np.clip((np.arange(n) - a) / (b_true - a), 0, 1)))
+    h_seen = np.maximum(h_true, 0.010)
+    for i in range(n):
+        poses[i, 1] = T_cam_plate @ T_seat @ G.make_T(np.eye(3), [0.0, 0.0, h_seen[i]])
+    poses[:, 1, :3, 3] += rng.normal(0, noise_m, (n, 3))
+    stalled = int(np.flatnonzero(h_true <= 0.010)[0])  # where Algorithm 1 sees it come to rest
+    return poses, np.ones((n, 2), bool), stalled, b_true
+
+
+def test_a_shaft_whose_track_stops_at_its_hole_ends_when_pushed_home():
+    """The tracker sees a shaft's bottom stop at the plate's top as it enters its hole under the hand; the person
+    pushes it on for 10 mm (a fast person in 0.15 s, a slow one in 0.6 s). The procedure ends when it is home (from
+    the speed it came down with: chain.SMOOTH_STOP), within 0.15 s; not past the next procedure's start, nor past the frame
+    the shaft is seen home; a gear onto a shaft (nothing hides its bore) and a track that reaches the seat keep
+    their end."""
+    labels = ["baseplate", "shaft1"]
+    for insert_s in (0.4, 0.8, 1.6):
+        poses, valid, stalled, b_true = _shaft_into_its_hole(insert_s, np.random.default_rng(int(10 * insert_s)))
+        proc = SimpleNamespace(target="shaft1", reference="baseplate", i_start=20, i_end=stalled + 1)
+        end = hidden_insertion_end(proc, poses, valid, labels, FPS, until=len(valid))
+        assert abs(end - b_true) <= 0.15 * FPS, (insert_s, stalled, end, b_true)
+        assert end - proc.i_end >= 0.5 * (b_true - proc.i_end)  # most of the hidden push is in the procedure
+        assert hidden_insertion_end(proc, poses, valid, labels, FPS, until=stalled + 3) == stalled + 3
+        seen_home = poses.copy()
+        seen_home[stalled + 2 :, 1] = poses[0, 0] @ load_assembly().T_base_part_mounted("shaft1")
+        assert hidden_insertion_end(proc, seen_home, valid, labels, FPS, len(valid)) == stalled + 3
+        gear = SimpleNamespace(target="gear1", reference="shaft1", i_start=20, i_end=stalled + 1)
+        assert hidden_insertion_end(gear, poses, valid, ["shaft1", "gear1"], FPS, len(valid)) == stalled + 1
+    poses, valid, stalled, b_true = _shaft_into_its_hole(0.8, np.random.default_rng(0))
+    home = poses.copy()
+    home[:, 1] = poses[:, 0] @ load_assembly().T_base_part_mounted("shaft1")  # seen all the way: at its seat
+    proc = SimpleNamespace(target="shaft1", reference="baseplate", i_start=20, i_end=b_true)
+    assert hidden_insertion_end(proc, home, valid, labels, FPS, len(valid)) == b_true
 
 
 def test_a_part_moved_without_a_procedure_is_named_with_its_times():
