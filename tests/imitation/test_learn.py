@@ -144,10 +144,10 @@ def _shaft_into_its_hole(insert_s: float, rng, noise_m=0.0003):
 
 def test_a_shaft_whose_track_stops_at_its_hole_ends_when_pushed_home():
     """The tracker sees a shaft's bottom stop at the plate's top as it enters its hole under the hand; the person
-    pushes it on for 10 mm (a fast person in 0.15 s, a slow one in 0.6 s). The procedure ends when it is home (from
-    the speed it came down with: chain.SMOOTH_STOP), within 0.15 s; not past the next procedure's start, nor past the frame
-    the shaft is seen home; a gear onto a shaft (nothing hides its bore) and a track that reaches the seat keep
-    their end."""
+    pushes it on for 10 mm (a fast person in 0.15 s, a slow one in 0.6 s). The procedure ends when it is home
+    (from the speed it came down with: chain.SMOOTH_STOP), within 0.15 s; not past the next procedure's start,
+    nor past the frame the shaft is seen home; a gear onto a shaft (nothing hides its bore) and a track that
+    reaches the seat keep their end."""
     labels = ["baseplate", "shaft1"]
     for insert_s in (0.4, 0.8, 1.6):
         poses, valid, stalled, b_true = _shaft_into_its_hole(insert_s, np.random.default_rng(int(10 * insert_s)))
