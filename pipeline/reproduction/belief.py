@@ -37,6 +37,7 @@ class Belief:
     turn_rad: float = 0.0  # O+'s turn about its axis at the goal that the grasp needs (GraspPlan.goal_turn_rad)
     engage_m: float = 0.0  # above the seat where O+ first meets O⊥, plus the margin (set with the transport plan)
     approach_m: float = 0.0  # above the seat where the transport ends: clears the mounted neighbours too
+    floor: object = None  # goal.PathFloor: what the transport passes over (set with the transport plan)
 
     @property
     def T_base_part(self) -> np.ndarray:

@@ -43,11 +43,13 @@ from pipeline import geometry as G
 from pipeline.product import load_assembly
 from pipeline.reproduction.belief import Belief, in_hand_pose, jaw_centred, on_table
 from pipeline.reproduction.goal import (
+    above_floor,
     clear_height,
     contact_heights,
     engage_height,
     goal_pose,
     mounted_near_goal,
+    path_floor,
     supports,
 )
 from pipeline.reproduction.grasp import part_shape, plan_grasp, plan_press, surface_beside
@@ -431,19 +433,19 @@ class Executor:
         b.engage_m = engage_height(proc, b.goal, self.cfg.engage_margin_m)
         # the approach passes above the mounted neighbours
         b.approach_m = max(b.engage_m, clear_height(self.spec, proc, self.mounted, self.cfg.engage_margin_m))
+        # ... and on its way above whatever it passes over (a mounted shaft beside the path)
+        b.floor = path_floor(self.spec, proc, self.mounted, self.cfg.engage_margin_m)
         out.plan_t_s, out.plan_m = self._planned_tcp(dmp, b)
         self._follow(dmp, proc, b)
 
     def _planned_tcp(self, dmp, b: Belief) -> tuple[np.ndarray, np.ndarray]:
         """The transport as planned before it starts: the DMP's open-loop rollout mapped by Eq. (21) to TCP
-        positions in the base frame, held above the reference's top as :meth:`_follow` holds it. Returns (simulated
+        positions in the base frame, held above the path's floor as :meth:`_follow` holds it. Returns (simulated
         seconds, (K, 3) m); the online goal updates of the closed loop are not in it."""
         T, Y = dmp.open_loop()
         pos = np.empty((len(Y), 3))
         for k, y in enumerate(Y):
-            T_ref_part = G.pq_to_T(y)
-            T_ref_part[2, 3] = max(T_ref_part[2, 3], b.goal[2, 3] + b.approach_m)
-            pos[k] = b.tcp_pose(T_ref_part)[:3, 3]
+            pos[k] = b.tcp_pose(above_floor(G.pq_to_T(y), b.goal, b.floor, b.approach_m))[:3, 3]
         return self.cell.t_s + T, pos
 
     def _follow(self, dmp, proc, b0: Belief) -> None:
@@ -458,11 +460,10 @@ class Executor:
         for k in range(n_max):
             t = (k + 1) * dt
             y, _ = dmp.step(dt=dt)
-            T_ref_part = G.pq_to_T(y)
-            lat = np.linalg.norm(T_ref_part[:2, 3] - g_cmd[:2, 3])
-            # Keep the part above the reference's top until it is on the axis (the demo's insertion is
-            # replaced by the compliant one).
-            T_ref_part[2, 3] = max(T_ref_part[2, 3], g_cmd[2, 3] + b0.approach_m)
+            lat = np.linalg.norm(y[:2] - g_cmd[:2, 3])
+            # Above the reference's top until on the axis, and above what it passes over (the demo's own
+            # insertion is replaced by the compliant one).
+            T_ref_part = above_floor(G.pq_to_T(y), g_cmd, b0.floor, b0.approach_m)
             self._check(servo.tick(b0.tcp_pose(T_ref_part)), "transport")  # Eq. (21)
             if cfg.closed_loop and t >= next_obs and t < tau:
                 next_obs = t + cfg.online_period_s

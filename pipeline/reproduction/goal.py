@@ -3,6 +3,8 @@
     >>> g = goal_pose(spec, proc, T_base_ref, T_base_part, seen, turn_rad=0.0)       # T_ref_part at the end
     >>> h = engage_height(proc, g, margin_m=0.006)     # first contact with the reference, above the seat
     >>> clear_height(spec, proc, mounted, margin_m=0.006)   # above the tops of the mounted neighbours
+    >>> floor = path_floor(spec, proc, mounted, margin_m=0.006)   # what the transport passes over
+    >>> T = above_floor(T_ref_part, g, floor, approach_m)          # a transport pose lifted above it
 
 The goal is the learned one (the procedure's ``goal_pose``), refined to the CAD mounted pose when it is
 near it, and turned about the assembly axis: to mesh with the mate (gears), or to the nearest equivalent
@@ -14,6 +16,7 @@ this robot has mounted so far (``mounted``). Pure functions: nothing here moves 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -136,3 +139,54 @@ def engage_height(proc, g: np.ndarray, margin_m: float) -> float:
     near = np.linalg.norm(v[:, :2] - g[:2, 3], axis=1) < r
     top = float(v[near, 2].max()) if np.any(near) else g[2, 3]
     return max(top - g[2, 3], 0.0) + margin_m
+
+
+@dataclass(frozen=True)
+class PathFloor:
+    """What the transport passes over, as heights above the seat in the target's goal frame: the CAD vertices
+    (``xy`` (n, 2), ``top`` (n,) with the margin) of the parts mounted so far, the baseplate and the reference
+    (but where O+ goes onto it: the engage height). The carried part's bottom stays ``top`` above a vertex while
+    it (grown by the fingers' reach, ``reach_m``) is over it, and the floor falls off at 45° beyond: no step at a
+    footprint's edge, and the arm climbs no faster than it moves across."""
+
+    xy: np.ndarray
+    top: np.ndarray
+    reach_m: float
+
+    def height(self, xy: np.ndarray) -> float:
+        """Height above the seat (m) the carried part's bottom keeps at ``xy`` (m, goal frame); 0 where free."""
+        if not len(self.top):
+            return 0.0
+        d = np.linalg.norm(self.xy - np.asarray(xy, float)[:2], axis=1)
+        return max(0.0, float(np.max(self.top - np.maximum(d - self.reach_m, 0.0))))
+
+
+def path_floor(spec: AssemblySpec, proc, mounted: list[str], margin_m: float) -> PathFloor:
+    """The :class:`PathFloor` for carrying ``proc.target`` with ``mounted`` assembled: a shaft carried to its hole
+    past the other shaft, 55 mm tall 5 cm away, must pass above it, where the height kept at the goal only
+    counts what stands within the fingers' reach (``clear_height``). Pinned by
+    tests/reproduction/test_goal.py::test_the_transport_passes_above_a_mounted_shaft_beside_its_path."""
+    T_plate_goal = spec.T_base_part_mounted(proc.target)
+    r = part_shape(proc.target).radius_m
+    xy, top = [], []
+    for name in dict.fromkeys(["baseplate", proc.reference, *mounted]):
+        if name == proc.target or name not in spec.parts:
+            continue
+        T = G.invert(T_plate_goal) @ spec.T_base_part_mounted(name)
+        v = part_vertices(name) @ T[:3, :3].T + T[:3, 3]
+        keep = v[:, 2] > 0.0
+        if name == proc.reference:  # where O+ goes onto it is the engage height's (the insertion's) business
+            keep &= np.linalg.norm(v[:, :2], axis=1) >= r + 0.002
+        xy.append(v[keep, :2])
+        top.append(v[keep, 2] + margin_m)
+    return PathFloor(np.concatenate(xy), np.concatenate(top), r + FINGER_REACH_M)
+
+
+def above_floor(T_ref_part: np.ndarray, g: np.ndarray, floor: PathFloor, approach_m: float) -> np.ndarray:
+    """``T_ref_part`` (a transport pose of O+ in O⊥'s frame) raised along O⊥'s +Z to keep O+ ``approach_m`` above
+    the goal ``g``'s seat and above the :class:`PathFloor` where it is (the demo's own descent onto the axis is
+    replaced by the compliant insertion)."""
+    T = np.asarray(T_ref_part, float).copy()
+    xy = (g[:3, :3].T @ (T[:3, 3] - g[:3, 3]))[:2]
+    T[2, 3] = max(T[2, 3], g[2, 3] + max(approach_m, floor.height(xy)))
+    return T
