@@ -1,12 +1,13 @@
 """Safety benchmark: an obstacle in each phase of a procedure, stopped by the force watch, and the run goes on.
 
-    $ python cli.py bench safety --json runs/bench/safety.json            # 12 phases x 8 seeds
+    $ python cli.py bench safety --json runs/bench/safety.json            # 13 phases x 8 seeds
     $ python cli.py bench safety --seeds 3 --json runs/bench/safety_3.json   # 3 seeds per phase
 
 Protocol: the default demonstration's learned skill (the execute bench's, cached), on general layouts of seeds
 8000 + 10·phase + k (never used while developing); in its first procedure an obstacle appears in one phase
-(``scenarios.ObstacleAt``: a fixed box ahead of the moving gripper, or a person's fingertip pushing a finger
-while the arm stands still or creeps). The camera observer makes every decision. Per case it records the stop
+(``scenarios.ObstacleAt``: a fixed box ahead of the moving gripper, a person's fingertip pushing a finger
+while the arm stands still or creeps, or a box ahead of the forearm in the transport, which only the arm's own
+protective stop can stop). The camera observer makes every decision. Per case it records the stop
 (phase, the reading that stopped the arm, latency, peak |Δf|), whether the gripper was opened where it held a
 part, how far the arm backed off, whether the next procedure ran, the unwatched time and force (must be 0), and
 whether a part that ended within the success tolerance was reported failed (must never be).
@@ -52,11 +53,11 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
                           "peak_n": round(out.peak_force_n, 2), "unwatched_s": out.unwatched_s,
                           "unwatched_peak_n": out.unwatched_peak_n, "stops": [s.to_json() for s in out.stops]})
         first = procs[0]
-        stops = [s for s in first["stops"] if s["phase"] == phase]
+        stops = [s for s in first["stops"] if s["phase"] == obst.watch_phase]
         stop = stops[0] if stops else None
         # where it held a part (closing on it, or after the grasp until the release), the pads must let it go: a gap
         # 0.5 mm wider than the part each side
-        holding = phase in ("close", "lift", "transport", "align", "insert")
+        holding = obst.watch_phase in ("close", "lift", "transport", "align", "insert")
         width_mm = 2e3 * part_shape(skill.procedures[0].target).radius_m
         opened = stop is not None and (not holding or (stop["gap_after_mm"] or 0.0) >= width_mm + 1.0)
         return {"phase": phase, "seed": seed, "obstacle": obst.placed, "stopped": stop is not None, "stop": stop,

@@ -93,8 +93,15 @@ def run_chain(skill, cell, observer, cfg: ExecConfig, result: CaseResult, score:
             continue
         try:
             out = ex.run_procedure(i)
-        except (UserError, ProtectiveStop):  # the run cannot go on at all (no weights; the arm's own stop)
+        except UserError:  # the run cannot go on at all (no weights)
             raise
+        except ProtectiveStop as e:  # stopped again while reacting to its own stop: the arm stays stopped
+            print(f"stopped: {e}")
+            for k, rest in enumerate(skill.procedures[i:]):
+                result.procedures.append(ProcedureRecord(
+                    rest.target, rest.reference, False, None, None, k == 0, "", 0.0,
+                    reason=str(e) if k == 0 else "not attempted (the arm's protective stop)"))
+            break
         except Exception as e:  # a bug must not lose the other cases' results: loud, recorded, go on
             log.exception("procedure %d (%s) of case seed %d raised", i + 1, proc.target, seed)
             print(f"ERROR in case seed {seed}, procedure {proc.target}: {type(e).__name__}: {e}")
@@ -185,7 +192,8 @@ def run_real(skill_dir: Path, out: Path, robot: str, camera_json: Path | None, o
              observer_factory: Callable = camera_observer_factory) -> ExecutionReport:
     """``execute SKILL --robot ur:HOST --camera-json FILE``: the chain once on a real cell, on whatever layout
     is in front of the camera. No ground truth: a procedure's success is the executor's own judgement, and the
-    arm's protective stop ends the run with what ran so far reported."""
+    arm's protective stop is unlocked and reacted to as in simulation; one it cannot recover from ends the run with
+    what ran so far reported."""
     from pipeline.imitation.skill import load_skill
 
     skill = load_skill(skill_dir)
@@ -200,14 +208,7 @@ def run_real(skill_dir: Path, out: Path, robot: str, camera_json: Path | None, o
     try:
         with atomic_dir(Path(out), force=force) as tmp:
             result = CaseResult(0, "real")
-            try:
-                run_chain(skill, cell, observer_factory(cell), cfg, result, plot_dir=tmp, label=robot)
-            except ProtectiveStop as e:
-                print(f"stopped: {e}")
-                for k, proc in enumerate(skill.procedures[len(result.procedures):]):
-                    result.procedures.append(ProcedureRecord(
-                        proc.target, proc.reference, False, None, None, k == 0, "", 0.0,
-                        reason=str(e) if k == 0 else "not attempted (the arm's protective stop)"))
+            run_chain(skill, cell, observer_factory(cell), cfg, result, plot_dir=tmp, label=robot)
             result.wall_s = time.perf_counter() - t_wall
             report.add_case(result)
             report.write(tmp)

@@ -53,6 +53,7 @@ from pipeline.reproduction.goal import (
     supports,
 )
 from pipeline.reproduction.grasp import part_shape, plan_grasp, plan_press, surface_beside
+from pipeline.reproduction.hardware import ProtectiveStop
 from pipeline.reproduction.insertion import InsertConfig, InsertResult, insert, press_down
 from pipeline.reproduction.motion import COLLISION, OK, Servo
 from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_upright
@@ -115,6 +116,7 @@ class ExecConfig:
     backoff_m: float = 0.01  # the reaction's first move, away from the contact (or back along the approach axis)
     wait_clear_s: float = 5.0  # a reaction that could not relieve the contact stands still this long for it to go
     retries: int = 1  # a part knocked off by a contact and seen standing on the table is picked again this often
+    protective_back_s: float = 0.5  # after the arm's protective stop, it goes back this long along its way
     insert: InsertConfig = field(default_factory=InsertConfig)
 
 
@@ -148,9 +150,9 @@ class ProcedureOutcome:
 
 
 class ProcedureFailed(Exception):
-    def __init__(self, reason: str, collision: bool = False):
+    def __init__(self, reason: str, collision: bool = False, protective: bool = False):
         super().__init__(reason)
-        self.reason, self.collision = reason, collision
+        self.reason, self.collision, self.protective = reason, collision, protective
 
 
 
@@ -198,8 +200,14 @@ class Executor:
                 break
             except ProcedureFailed as e:
                 err = e
+            except ProtectiveStop as e:  # a contact on the arm's links, which the wrist does not feel
+                self.monitor.protective_stop(e.force_n, e.where)
+                err = ProcedureFailed(str(e), collision=True, protective=True)
             out.status, out.reason, out.collision = "failed", err.reason, out.collision or err.collision
-            if err.collision:
+            if err.protective:
+                reaction = self._after_protective_stop()
+                out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
+            elif err.collision:
                 reaction = self._react()
                 out.reaction = f"{out.reaction}; {reaction}" if out.reaction else reaction
             elif not self.monitor.hit:
@@ -782,6 +790,39 @@ class Executor:
         what = ", ".join(done)
         if not mon.end_reaction(what):
             what += f"; still {mon.last_delta_n:.1f} N: the arm stays stopped"
+        servo.sync()
+        return what
+
+    def _after_protective_stop(self) -> str:
+        """The reaction to the arm's own protective stop (a link met something with more than the safety force limit;
+        the wrist sensor may have felt nothing): wait until the controller allows the unlock (5 s on a UR) and unlock
+        it, open the gripper (the release; force-limited), then go back ``protective_back_s`` along the way the TCP
+        came (clear a moment ago), orientation kept. Watched as any reaction; a second protective stop in it leaves
+        the arm stopped (ProtectiveStop goes up to the caller). Returns what was done
+        (tests/reproduction/test_safety.py::test_a_forearm_contact_is_the_arms_protective_stop_and_the_run_goes_on)."""
+        cfg, mon, robot, servo = self.cfg, self.monitor, self.robot, self.servo
+        waited = robot.unlock_protective_stop()
+        done = [f"protective stop unlocked after {waited:.1f} s"]
+        servo.sync()
+        mon.set_phase("reaction")
+        mon.begin_reaction()
+        gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
+        done.append(f"opened gripper ({1e3 * gap:.0f} mm)" if not mon.hit else
+                    f"opening stopped by a contact at {1e3 * gap:.0f} mm")
+        tr, t_stop = mon.trace, mon.stops[-1].t_s
+        k = int(np.searchsorted(np.asarray(tr.t_s), t_stop - cfg.protective_back_s))
+        if tr.t_s and k < len(tr.t_s):
+            servo.sync()
+            T_back = servo.T_cmd.copy()
+            T_back[:3, 3] = tr.tcp_m[k]
+            T_back[2, 3] = max(T_back[2, 3], servo.T_cmd[2, 3])  # back the way it came, never lower
+            mon.begin_reaction()
+            st = servo.line(T_back, 0.05)
+            done.append(f"went back {cfg.protective_back_s:g} s along its way"
+                        + ("" if st == OK else f" — stopped ({st})"))
+        what = ", ".join(done)
+        if not mon.end_reaction(what):
+            what += f"; still {mon.last_delta_n:.1f} N on the wrist: the arm stays stopped"
         servo.sync()
         return what
 

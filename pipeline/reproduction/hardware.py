@@ -34,7 +34,13 @@ from pipeline import geometry as G
 
 class ProtectiveStop(RuntimeError):
     """The arm's own safety system stopped it (a real UR's protective stop, from joint torques: a contact
-    anywhere on the arm). Nothing moves until a person clears it on the teach pendant."""
+    anywhere on the arm). Nothing moves until it is unlocked (``Robot.unlock_protective_stop``, which a UR allows
+    5 s after the stop) or a person clears it on the teach pendant. ``force_n`` and ``where``: what the arm met,
+    where the controller tells (the simulated arm does; a real UR's RTDE does not)."""
+
+    def __init__(self, message: str, force_n: float | None = None, where: str = ""):
+        super().__init__(message)
+        self.force_n, self.where = force_n, where
 
 
 @runtime_checkable
@@ -66,6 +72,8 @@ class Robot(Protocol):
     def R_base_sensor(self) -> np.ndarray: ...  # (3, 3) the F/T sensor's orientation in the base frame
 
     def tare(self) -> None: ...  # zero the sensor on the present load (at rest)
+
+    def unlock_protective_stop(self) -> float: ...  # after a ProtectiveStop: wait until allowed, unlock; seconds waited
 
 
 @runtime_checkable

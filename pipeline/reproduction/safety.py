@@ -58,6 +58,7 @@ class Stop:
     tcp_m: list | None = None  # where the TCP was at the stop (base frame)
     backed_off_m: float | None = None  # how far the reaction took the TCP from there
     gap_after_m: float | None = None  # the fingers' gap after the reaction
+    by: str = "wrist force"  # what stopped the arm: this watch, or the arm's own protective stop (and where)
 
     @property
     def latency_s(self) -> float:
@@ -65,7 +66,7 @@ class Stop:
         return self.t_s - self.first_over_s
 
     def to_json(self) -> dict:
-        return {"phase": self.phase, "t_s": round(self.t_s, 4), "latency_s": round(self.latency_s, 4),
+        return {"phase": self.phase, "by": self.by, "t_s": round(self.t_s, 4), "latency_s": round(self.latency_s, 4),
                 "trigger_n": round(self.trigger_n, 2), "peak_n": round(self.peak_n, 2), "reaction": self.reaction,
                 "relieved": self.relieved,
                 "backed_off_mm": None if self.backed_off_m is None else round(1e3 * self.backed_off_m, 1),
@@ -202,6 +203,16 @@ class ForceMonitor:
         if not self.hit:
             self._first_over = float(self.clock())
             self._stop(self.last_delta_n, self._first_over, phase or self.phase)
+
+    def protective_stop(self, force_n: float | None, where: str) -> None:
+        """Log a stop the arm's own safety system made (a contact on a link this watch does not feel), so that its
+        reaction (:meth:`begin_reaction` … :meth:`end_reaction`) is reported like the watch's own stops."""
+        t = float(self.clock())
+        f = float("nan") if force_n is None else float(force_n)
+        self.stops.append(Stop(self.phase, t, t, f, f, tcp_m=self.robot.fk()[:3, 3].tolist(),
+                               by=f"protective stop ({where})" if where else "protective stop"))
+        if self.tripped is None:
+            self.tripped = self.phase
 
     def check(self) -> bool:
         """True while a stop is latched (the readings are taken by the control hook, every period)."""

@@ -160,7 +160,9 @@ class Interference:
 
 BOX_PHASES = ("approach", "descend", "lift", "transport", "align", "retreat", "home")
 FINGER_PHASES = ("close", "insert", "release", "settle", "press")
-SAFETY_PHASES = BOX_PHASES + FINGER_PHASES
+# an obstacle that the arm's links meet, not the gripper: the wrist sensor cannot feel it (name → executor phase)
+ARM_PHASES = {"forearm": "transport"}
+SAFETY_PHASES = BOX_PHASES + FINGER_PHASES + tuple(ARM_PHASES)
 
 
 class ObstacleAt:
@@ -172,7 +174,10 @@ class ObstacleAt:
       0.1 kg, pulled by a force-limited constraint, at most ``push_n``) comes from beside the gripper at
       ``finger_speed_m_s`` and pushes a finger until it is ``press_in_m`` past where it first touched; it is
       withdrawn ``finger_s`` after the touch. At the release it waits, still, 3 mm beside the finger, where the
-      opening finger goes; at the close a 6 mm fingertip waits 1 mm inside a pad, in the way of the closing pad.
+      opening finger goes; at the close a 6 mm fingertip waits 1 mm inside a pad, in the way of the closing pad;
+    * ``forearm`` (``ARM_PHASES``): in the transport, a person stands in the forearm's way (a fixed 4 cm box
+      ``gap_m`` ahead of it), where the wrist sensor feels nothing and only the arm's own protective stop can stop
+      it; bumped, the person steps away ``finger_s`` later.
 
     A control hook of the robot places it (every control period), so it appears whatever loop is running.
     ``at(phase, executor)`` is the executor's event hook; ``placed`` tells when and where it appeared."""
@@ -183,6 +188,7 @@ class ObstacleAt:
         if phase not in SAFETY_PHASES:
             raise ValueError(f"unknown phase {phase!r}; valid: {', '.join(SAFETY_PHASES)}")
         self.cell, self.phase, self.procedure = cell, phase, procedure
+        self.watch_phase = ARM_PHASES.get(phase, phase)  # the executor's phase in which it appears
         self.after_m, self.gap_m, self.push_n = after_m, gap_m, push_n
         self.finger_speed_m_s, self.press_in_m, self.finger_s = finger_speed_m_s, press_in_m, finger_s
         self._speed = finger_speed_m_s
@@ -208,10 +214,16 @@ class ObstacleAt:
         if self._finger is not None:
             self._push()
             return
-        if self.placed is not None or ex.monitor.phase != self.phase:
+        if self.phase in ARM_PHASES and self.placed is not None:
+            self._withdraw_arm_box()
+            return
+        if self.placed is not None or ex.monitor.phase != self.watch_phase:
             self._start = None
             return
         T = self._tcp()
+        if self.phase in ARM_PHASES:
+            self._tick_arm(T)
+            return
         if self._start is None:
             self._start, self._last = T[:3, 3].copy(), T[:3, 3].copy()
             if self.phase in FINGER_PHASES:
@@ -227,6 +239,42 @@ class ObstacleAt:
                 self._place_box(T, to_goal / np.linalg.norm(to_goal), float(np.linalg.norm(to_goal)))
             else:
                 self._place_box(T, v / np.linalg.norm(v), 0.3)
+
+    def _tick_arm(self, T_tcp: np.ndarray) -> None:
+        """Once the TCP has moved ``after_m`` in the phase and the forearm moves, a box ahead of the forearm."""
+        r, c = self.cell.robot, self.cell.client
+        link = r.arm_joints[2]  # the elbow joint's child: the forearm
+        at = np.asarray(p.getLinkState(r.body, link, physicsClientId=c)[0])
+        if self._start is None:
+            self._start, self._last = T_tcp[:3, 3].copy(), at
+            return
+        v, self._last = at - self._last, at
+        if np.linalg.norm(T_tcp[:3, 3] - self._start) < self.after_m or np.linalg.norm(v) < 1e-5:
+            return
+        half, ahead = 0.02, v / np.linalg.norm(v)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.3, 0.3, 0.3, 1],
+                                  physicsClientId=c)
+        self.body = p.createMultiBody(0, col, vis, at.tolist(), physicsClientId=c)
+        pos = at
+        for s in np.arange(0.0, 0.3, 0.0025):
+            pos = at + s * ahead
+            p.resetBasePositionAndOrientation(self.body, pos.tolist(), [0, 0, 0, 1], physicsClientId=c)
+            if self._clear(self.body, self.gap_m):
+                break
+        self.placed = {"phase": self.phase, "kind": "box at the forearm", "t_s": round(self.cell.t_s, 4),
+                       "at": np.round(pos, 4).tolist(), "ahead": np.round(ahead, 3).tolist()}
+
+    def _withdraw_arm_box(self) -> None:
+        if self.body is None:
+            return
+        c = self.cell.client
+        # the simulated person in the forearm's way (the world side, like Interference): never read by the executor
+        if "t_touch" not in self.placed and p.getContactPoints(self.body, self.cell.robot.body, physicsClientId=c):
+            self.placed["t_touch"] = round(self.cell.t_s, 4)
+        if "t_touch" in self.placed and self.cell.t_s - self.placed["t_touch"] > self.finger_s:
+            p.removeBody(self.body, physicsClientId=c)
+            self.body = None
 
     def _clear(self, body: int, gap: float) -> bool:
         c = self.cell.client

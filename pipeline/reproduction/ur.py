@@ -224,6 +224,19 @@ class URRobot(ArmKinematics):
         self.control.setTcp(ur_pose_from_matrix(self.spec.T_flange_tcp))
         self._check_kinematics()
         self._t_period = self.control.initPeriod()
+        self._periods = 0  # periods kept so far (the controller's clock, as ur_rtde's time points are opaque)
+        self._stopped_at: int | None = None  # the period in which the protective stop was first read
+
+    def _next_period(self) -> None:
+        self.control.waitPeriod(self._t_period)
+        self._t_period = self.control.initPeriod()
+        self._periods += 1
+
+    def _wait_period(self) -> None:
+        """A period with the arm stopped: nothing is sent; the control hooks still read the wrist."""
+        self._next_period()
+        for hook in list(self._hooks):
+            hook()
 
     def _check_kinematics(self) -> None:
         """Our model's TCP for the measured joints against the controller's: a different arm (a UR5e's DH, a
@@ -264,15 +277,39 @@ class URRobot(ArmKinematics):
                 q = self._q_cmd if self._q_cmd is not None else self.joint_positions()
                 self.control.servoJ(q.tolist(), 0.5, 0.5, self.dt, self.cfg.servo_lookahead_s, self.cfg.servo_gain)
                 self._q_cmd = q
-            self.control.waitPeriod(self._t_period)
-            self._t_period = self.control.initPeriod()
+            self._next_period()
             self._commanded = False
             if self.receive.isProtectiveStopped():
-                self.control.servoStop()
+                if self._stopped_at is None:
+                    self._stopped_at = self._periods
+                    self.control.servoStop()
                 raise ProtectiveStop(f"the UR's protective stop (safety mode {self.receive.getSafetyMode()}): "
-                                     "a contact on the arm; clear it on the teach pendant")
+                                     "a contact on the arm")
             for hook in list(self._hooks):
                 hook()
+
+    def unlock_protective_stop(self, unlock_after_s: float = 5.0, timeout_s: float = 2.0) -> float:
+        """Unlock a protective stop over the dashboard once the controller allows it (``unlock_after_s`` after the
+        stop; it answers "Cannot unlock protective stop until 5s after occurrence" before), then upload the RTDE
+        control script again (the stop ended it) and take targets from where the arm stands. Returns the seconds
+        waited; raises ProtectiveStop if the arm is still stopped ``timeout_s`` after the unlock."""
+        if self._stopped_at is None and not self.receive.isProtectiveStopped():
+            return 0.0
+        k0 = self._periods
+        stopped_at = k0 if self._stopped_at is None else self._stopped_at
+        while (self._periods - stopped_at) * self.dt < unlock_after_s - 1e-9:  # periods kept while it waits
+            self._wait_period()
+        self.control.unlockProtectiveStop()
+        for _ in range(max(1, round(timeout_s / self.dt))):
+            if not self.receive.isProtectiveStopped():
+                break
+            self._wait_period()
+        else:
+            raise ProtectiveStop("the UR's protective stop could not be unlocked: clear it on the teach pendant")
+        self.control.reuploadScript()
+        self._stopped_at = None
+        self._q_cmd, self._commanded = self.joint_positions(), False
+        return (self._periods - k0) * self.dt
 
     def add_control_hook(self, hook: Callable[[], None]) -> None:
         self._hooks.append(hook)

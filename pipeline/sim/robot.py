@@ -32,6 +32,7 @@ import pybullet as p
 from numpy.typing import ArrayLike
 
 from pipeline import geometry as G
+from pipeline.reproduction.hardware import ProtectiveStop
 from pipeline.sim.bullet import get_base_T, set_base_T
 from pipeline.sim.ft_sensor import FTSensor, FTSensorConfig
 from pipeline.sim.kinematics import (
@@ -43,6 +44,7 @@ from pipeline.sim.kinematics import (
     load_spec,
     nearest_in_limits,
 )
+from pipeline.sim.protective_stop import ProtectiveStopConfig, largest_link_force
 
 __all__ = ["ROBOT_DIR", "RobotSpec", "dh_fk", "ik_flange_all", "load_spec", "nearest_in_limits", "UR5Robot",
            "RobotConfig", "MotionResult"]  # kinematics re-exported: robot API users import them from here
@@ -73,6 +75,8 @@ class RobotConfig:
     # a real sensor's rate, noise, drifting zero, tool load and range on top of the contacts
     # (pipeline/sim/ft_sensor.py); None: the ideal sensor (the exact contact force, the payload's weight tared away)
     ft_model: FTSensorConfig | None = None
+    # the arm's own protective stop from the force on any link (pipeline/sim/protective_stop.py); None: never stops
+    protective_stop: ProtectiveStopConfig | None = field(default_factory=ProtectiveStopConfig)
 
     def __post_init__(self) -> None:
         self.spec_path = Path(self.spec_path)
@@ -125,6 +129,9 @@ class UR5Robot(ArmKinematics):
         self.ft_joint = names[self.spec.ft_joint]  # = the index of the sensor's child link, gripper_base
         self.tcp_link = links[self.spec.tcp_link]
         self.gripper_links = [links[self.spec.flange_link], *self.finger_joints, self.tcp_link]
+        # the links the protective stop watches: the arm's, not the tool's (the wrist sensor feels those)
+        self._arm_links = {i: name for name, i in links.items() if i not in self.gripper_links}
+        self.protective: dict | None = None  # the latched protective stop: when, where, how hard
         self.T_world_base = get_base_T(self.body, client)
         dt_phys = p.getPhysicsEngineParameters(physicsClientId=client)["fixedTimeStep"]
         substeps = 1.0 / (dt_phys * self.cfg.control_hz)
@@ -179,10 +186,53 @@ class UR5Robot(ArmKinematics):
             self._control_hooks.remove(hook)
 
     def end_of_period(self) -> None:
-        """A control period has ended: the control hooks run (the stepper calls this, never a caller)."""
+        """A control period has ended: the protective stop is judged and the control hooks run (the stepper calls
+        this, never a caller)."""
         self._periods += 1
+        if self.cfg.protective_stop is not None and self.protective is None:
+            self._judge_protective_stop(self.cfg.protective_stop)
         for hook in list(self._control_hooks):
             hook()
+
+    def _judge_protective_stop(self, cfg: ProtectiveStopConfig) -> None:
+        rows = p.getContactPoints(bodyA=self.body, physicsClientId=self.client)
+        force, group = largest_link_force(rows, self._arm_links)
+        if force <= cfg.force_limit_n:
+            return
+        self.protective = {"t_s": self._periods * self.dt, "link": group, "force_n": round(force, 1),
+                           "q": self.joint_positions().tolist()}
+        q = self.joint_positions()  # held where it is: new targets are ignored until the unlock
+        p.setJointMotorControlArray(
+            self.body, self.arm_joints, p.POSITION_CONTROL, targetPositions=q.tolist(), targetVelocities=[0.0] * 6,
+            forces=self.spec.effort.tolist(), positionGains=[self.cfg.position_gain] * 6,
+            velocityGains=[self.cfg.velocity_gain] * 6, physicsClientId=self.client)
+        gap = self.finger_gap_m()
+        for j in self.finger_joints:
+            p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=0.5 * gap,
+                                    force=self._finger_force, maxVelocity=self.spec.finger_velocity_m_s,
+                                    positionGain=0.3, physicsClientId=self.client)
+
+    def _raise_if_stopped(self) -> None:
+        st = self.protective
+        if st is not None:
+            raise ProtectiveStop(f"the arm's protective stop: {st['force_n']:.0f} N on the {st['link']} "
+                                 f"(limit {self.cfg.protective_stop.force_limit_n:g} N)", st["force_n"], st["link"])
+
+    def unlock_protective_stop(self) -> float:
+        """Unlock a protective stop as soon as the controller allows it (``unlock_after_s`` after the stop), the arm
+        held where it stopped meanwhile; then targets are taken again from where it stands. Returns the seconds
+        waited (0 when not stopped)."""
+        st = self.protective
+        if st is None:
+            return 0.0
+        t0 = self._periods * self.dt
+        wait = max(0, math.ceil((st["t_s"] + self.cfg.protective_stop.unlock_after_s - t0) / self.dt - 1e-9))
+        self._step_fn(wait * self.substeps)
+        self.protective = None
+        q = self.joint_positions()
+        self.command_joints(q)
+        self.hold_fingers()
+        return wait * self.dt
 
     def joint_positions(self) -> np.ndarray:
         """Measured arm joint angles (6,), radians."""
@@ -232,7 +282,10 @@ class UR5Robot(ArmKinematics):
 
     # ------------------------------------------------------------------ arm motion
     def command_joints(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
-        """Set the joint position targets (6,) (and feed-forward velocities) for the next control period."""
+        """Set the joint position targets (6,) (and feed-forward velocities) for the next control period (ignored
+        while the arm is in its protective stop)."""
+        if self.protective is not None:
+            return
         qd = np.zeros(6) if qd is None else np.asarray(qd, float)
         p.setJointMotorControlArray(
             self.body, self.arm_joints, p.POSITION_CONTROL, targetPositions=np.asarray(q, float).tolist(),
@@ -241,8 +294,11 @@ class UR5Robot(ArmKinematics):
             physicsClientId=self.client)
 
     def step_control(self, n: int = 1) -> None:
-        """Advance the world by ``n`` control periods (``n * substeps`` physics steps)."""
+        """Advance the world by ``n`` control periods (``n * substeps`` physics steps); in the arm's protective stop
+        (before or after them) :class:`ProtectiveStop` is raised, as a real controller's stop ends the motion."""
+        self._raise_if_stopped()
         self._step_fn(n * self.substeps)
+        self._raise_if_stopped()
 
     def _run(self, q_cmd: np.ndarray, qd_cmd: np.ndarray, stop_if: Callable[[], bool] | None) -> MotionResult:
         """Stream joint targets (n, 6) one per control period."""
@@ -316,6 +372,8 @@ class UR5Robot(ArmKinematics):
 
     # ------------------------------------------------------------------ gripper
     def _command_fingers(self, target_m: float, force_n: float) -> None:
+        if self.protective is not None:
+            return  # the gripper waits for the unlock too
         for j in self.finger_joints:
             p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=target_m, force=force_n,
                                     maxVelocity=self.spec.finger_velocity_m_s, positionGain=0.3,

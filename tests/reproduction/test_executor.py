@@ -179,8 +179,10 @@ def test_the_watched_force_is_the_sensor_reading_at_every_period(cell):
     cell.robot.add_control_hook(compare)
     ex.run_procedure(0)
     assert seen["periods"] > 500 and seen["loaded"] > 100, seen
-    # the fingers pressed onto the table and dragged over it (friction), a static body made before the robot
+    # the fingers pressed onto the table and dragged over it (friction), a static body made before the robot; the
+    # column goes first (the wrist would swing into it, and the arm's protective stop would stop it)
     ex.monitor.detach()
+    p.removeBody(ex.events.placed, physicsClientId=cell.client)
     robot, loaded = cell.robot, seen["loaded"]
     T = robot.fk()
     for z, dx in ((0.03, 0.0), (-0.002, 0.0), (-0.002, 0.01)):

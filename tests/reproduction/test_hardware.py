@@ -92,6 +92,13 @@ class FakeRTDE:
     def stopScript(self):
         self.calls.append(("stopScript",))
 
+    def unlockProtectiveStop(self):
+        self.calls.append(("unlockProtectiveStop", self.clock))
+        self.protective = False
+
+    def reuploadScript(self):
+        self.calls.append(("reuploadScript",))
+
     def zeroFtSensor(self):
         self.calls.append(("zeroFtSensor",))
         self.force_base = np.zeros(6)
@@ -208,6 +215,40 @@ def test_the_arms_protective_stop_ends_the_motion():
     with pytest.raises(H.ProtectiveStop, match="protective stop"):
         robot.step_control()
     assert "servoStop" in f.names()
+
+
+def test_the_protective_stop_is_unlocked_5s_after_it_and_the_control_script_restarts():
+    """The controller refuses an unlock for 5 s after the stop: the periods are kept (the force watch reads on)
+    until then, the dashboard's unlock follows, the RTDE script that the stop ended is uploaded again, and the next
+    target starts from where the arm stands."""
+    robot, f = _ur()
+    mon = ForceMonitor(robot, 10.0, clock=lambda: f.clock)
+    robot.step_control()
+    f.protective = True
+    with pytest.raises(H.ProtectiveStop):
+        robot.step_control()
+    t_stop, n_read = f.clock, len(mon.trace.t_s)
+    f.calls.clear()
+    waited = robot.unlock_protective_stop()
+    (unlock,) = [c for c in f.calls if c[0] == "unlockProtectiveStop"]
+    assert unlock[1] - t_stop == pytest.approx(5.0, abs=robot.dt) and waited == pytest.approx(5.0, abs=robot.dt)
+    assert f.names().index("reuploadScript") > f.names().index("unlockProtectiveStop")
+    assert "servoJ" not in f.names()  # nothing is sent to a stopped arm
+    assert len(mon.trace.t_s) - n_read == round(5.0 / robot.dt)  # every period of the wait was read
+    robot.step_control()
+    servo = [c for c in f.calls if c[0] == "servoJ"]
+    assert len(servo) == 1 and np.allclose(servo[0][1], f.q)
+    assert robot.unlock_protective_stop() == 0.0
+
+
+def test_a_protective_stop_that_will_not_unlock_is_left_to_a_person():
+    robot, f = _ur()
+    f.protective = True
+    f.unlockProtectiveStop = lambda: None  # the controller keeps it (a contact still there)
+    with pytest.raises(H.ProtectiveStop):
+        robot.step_control()
+    with pytest.raises(H.ProtectiveStop, match="teach pendant"):
+        robot.unlock_protective_stop()
 
 
 def test_a_different_arm_or_tcp_is_refused_when_connecting():
@@ -417,18 +458,28 @@ class _Blind:
         return {}
 
 
-def test_the_arms_protective_stop_ends_a_real_run_with_its_report(tmp_path):
+@pytest.mark.parametrize("unlocks", [True, False])
+def test_a_real_run_unlocks_the_arms_protective_stop_and_goes_on_or_ends_with_its_report(tmp_path, unlocks):
+    """A person leant on the arm before it started: the first procedure fails on the protective stop; unlocked 5 s
+    later, the run goes on with the next one; a stop the controller will not unlock ends the run, reported."""
     from pipeline.reproduction.batch import run_real
 
     synthetic_skill(["shaft1", "gear1"]).save(tmp_path / "skill" / "skill.json")
     f = FakeRTDE()
     robot = URRobot(URConfig("fake"), control=f, receive=f, gripper=FakeGripper())
-    f.protective = True  # a person leant on the arm before it started
+    f.protective = True
+    if not unlocks:
+        f.unlockProtectiveStop = lambda: None
     rep = run_real(tmp_path / "skill", tmp_path / "exec", "ur:fake", tmp_path / "camera.json",
                    connect=lambda uri, path: URCell(robot, camera=None, clock=lambda: f.clock),
                    observer_factory=lambda cell: _Blind())
     first, second = rep.cases[0].procedures
-    assert not first.success and first.collision and "protective stop" in first.reason
-    assert not second.success and "not attempted" in second.reason
+    assert not first.success and first.collision
+    if unlocks:
+        assert "protective stop" in first.reason and "protective stop unlocked after 5.0 s" in first.reaction
+        assert first.stops[0]["by"] == "protective stop"
+        assert "not attempted" not in second.reason and "protective stop" not in second.reason
+    else:
+        assert "teach pendant" in first.reason and "not attempted" in second.reason
     assert (tmp_path / "exec" / "execute.json").is_file()
     assert f.names()[-2:] == ["servoStop", "stopScript"]  # the cell was shut down

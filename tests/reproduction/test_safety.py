@@ -11,7 +11,7 @@ from gt_helpers import GroundTruthObserver, synthetic_skill
 from pipeline import geometry as G
 from pipeline.reproduction.executor import ExecConfig, Executor
 from pipeline.reproduction.safety import ForceMonitor
-from pipeline.reproduction.scenarios import SAFETY_PHASES, allow_sleep
+from pipeline.reproduction.scenarios import ARM_PHASES, SAFETY_PHASES, allow_sleep
 from pipeline.sim.cell import Cell, CellConfig
 from pipeline.sim.robot import RobotConfig
 
@@ -91,7 +91,7 @@ FAST = ("close", "transport", "insert", "release")
 
 
 @pytest.mark.parametrize("phase", [p if p in FAST else pytest.param(p, marks=pytest.mark.slow) for p in SAFETY_PHASES
-                                   if p not in ("home", "press")])
+                                   if p not in ("home", "press", *ARM_PHASES)])
 def test_an_obstacle_in_each_phase_is_stopped_and_the_run_goes_on(phase):
     """A box ahead of the moving gripper, or a person's fingertip pushing a finger where the arm stands still (at the
     release: waiting where the opening finger goes): the watch stops the arm at the reading that confirms the contact
@@ -108,6 +108,21 @@ def test_an_obstacle_in_each_phase_is_stopped_and_the_run_goes_on(phase):
     assert r["continued"], r["procedures"]
     assert r["unwatched_s"] == 0.0 and r["unwatched_peak_n"] == 0.0
     assert r["seated_reported_failed"] == 0, r["procedures"]
+
+
+def test_a_forearm_contact_is_the_arms_protective_stop_and_the_run_goes_on():
+    """A box ahead of the forearm in the transport: the wrist feels nothing, the arm's own protective stop stops it
+    (over 150 N on the forearm or the upper arm beside it); 5 s later it is unlocked, the gripper lets the part go,
+    the arm goes back the way it came, and the run is not left stopped."""
+    r = _camera_case("forearm")
+    assert r["obstacle"] is not None and r["obstacle"]["kind"] == "box at the forearm", r
+    st = r["stop"]
+    assert st is not None and st["by"] in ("protective stop (forearm_link)", "protective stop (upper_arm_link)"), r
+    assert st["trigger_n"] > 150.0, st
+    assert "protective stop unlocked after 5.0 s" in st["reaction"], st
+    assert "went back 0.5 s along its way" in st["reaction"], st
+    assert r["opened"] and r["backed_off"] and r["continued"], r
+    assert r["unwatched_s"] == 0.0 and r["seated_reported_failed"] == 0, r["procedures"]
 
 
 def test_opening_into_a_fingertip_at_the_release_leaves_the_seated_part_mounted():
