@@ -796,30 +796,31 @@ class Executor:
     def _after_protective_stop(self) -> str:
         """The reaction to the arm's own protective stop (a link met something with more than the safety force limit;
         the wrist sensor may have felt nothing): wait until the controller allows the unlock (5 s on a UR) and unlock
-        it, open the gripper (the release; force-limited), then go back ``protective_back_s`` along the way the TCP
-        came (clear a moment ago), orientation kept. Watched as any reaction; a second protective stop in it leaves
-        the arm stopped (ProtectiveStop goes up to the caller). Returns what was done
-        (tests/reproduction/test_safety.py::test_a_forearm_contact_is_the_arms_protective_stop_and_the_run_goes_on)."""
+        it, go back by the TCP's motion of the last ``protective_back_s`` before the stop (that way was clear; a part
+        in the hand goes back with it), then open the gripper (force-limited). Watched as any reaction; a second
+        protective stop in it leaves the arm stopped (ProtectiveStop goes up to the caller). Returns what was done
+        (tests/reproduction/test_safety.py::test_a_forearm_contact_is_the_arms_protective_stop_and_the_run_goes_on).
+        """
         cfg, mon, robot, servo = self.cfg, self.monitor, self.robot, self.servo
         waited = robot.unlock_protective_stop()
         done = [f"protective stop unlocked after {waited:.1f} s"]
         servo.sync()
         mon.set_phase("reaction")
-        mon.begin_reaction()
-        gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
-        done.append(f"opened gripper ({1e3 * gap:.0f} mm)" if not mon.hit else
-                    f"opening stopped by a contact at {1e3 * gap:.0f} mm")
         tr, t_stop = mon.trace, mon.stops[-1].t_s
         k = int(np.searchsorted(np.asarray(tr.t_s), t_stop - cfg.protective_back_s))
         if tr.t_s and k < len(tr.t_s):
-            servo.sync()
+            # the last motion reversed, from where the arm stands now (a hard contact may have pushed it aside)
+            i_stop = min(int(np.searchsorted(np.asarray(tr.t_s), t_stop)), len(tr.t_s) - 1)
             T_back = servo.T_cmd.copy()
-            T_back[:3, 3] = tr.tcp_m[k]
-            T_back[2, 3] = max(T_back[2, 3], servo.T_cmd[2, 3])  # back the way it came, never lower
+            T_back[:3, 3] += np.asarray(tr.tcp_m[k]) - np.asarray(tr.tcp_m[i_stop])
             mon.begin_reaction()
             st = servo.line(T_back, 0.05)
             done.append(f"went back {cfg.protective_back_s:g} s along its way"
                         + ("" if st == OK else f" — stopped ({st})"))
+        mon.begin_reaction()
+        gap = robot.open(force_n=cfg.open_force_n, stop_if=mon.check)
+        done.append(f"opened gripper ({1e3 * gap:.0f} mm)" if not mon.hit else
+                    f"opening stopped by a contact at {1e3 * gap:.0f} mm")
         what = ", ".join(done)
         if not mon.end_reaction(what):
             what += f"; still {mon.last_delta_n:.1f} N on the wrist: the arm stays stopped"

@@ -15,9 +15,10 @@ configuration allows stops it, as a real UR's safety system does from its joint 
   simulator's rigid contacts give one-period impulses of hundreds of newtons when the tool hits something fast
   (a real contact spreads the same impulse over milliseconds, and the watch acts first); counted here, they would
   have the simulated arm protective-stop where a real one's watch has already stopped it.
-- **Latched**: the arm is held where it stopped (powered, a stop of category 2), new joint and finger targets are
-  ignored, and every control period raises :class:`~pipeline.reproduction.hardware.ProtectiveStop` until it is
-  unlocked; a UR's controller refuses the unlock for ``unlock_after_s`` (5 s) after the stop.
+- **Latched**: the arm is held (powered, a stop of category 2) where it was one control period before the stop
+  (held where the contact is, a stiff position-controlled arm would go on pressing into it), new joint and finger
+  targets are ignored, and every control period raises :class:`~pipeline.reproduction.hardware.ProtectiveStop`
+  until it is unlocked; a UR's controller refuses the unlock for ``unlock_after_s`` (5 s) after the stop.
 
 ``UR5Robot`` checks it at the end of every control period when ``RobotConfig.protective_stop`` is set (the
 default); tests/sim/test_protective_stop.py pins the stop, the latch and the unlock.

@@ -199,9 +199,10 @@ class UR5Robot(ArmKinematics):
         force, group = largest_link_force(rows, self._arm_links)
         if force <= cfg.force_limit_n:
             return
-        self.protective = {"t_s": self._periods * self.dt, "link": group, "force_n": round(force, 1),
-                           "q": self.joint_positions().tolist()}
-        q = self.joint_positions()  # held where it is: new targets are ignored until the unlock
+        # held where it was one period before (a stiff arm held where the contact is goes on pressing into it, as the
+        # wrist watch's stop knows too); new targets are ignored until the unlock
+        q = np.clip(self.joint_positions() - self.joint_velocities() * self.dt, self.spec.lower, self.spec.upper)
+        self.protective = {"t_s": self._periods * self.dt, "link": group, "force_n": round(force, 1), "q": q.tolist()}
         p.setJointMotorControlArray(
             self.body, self.arm_joints, p.POSITION_CONTROL, targetPositions=q.tolist(), targetVelocities=[0.0] * 6,
             forces=self.spec.effort.tolist(), positionGains=[self.cfg.position_gain] * 6,

@@ -51,10 +51,11 @@ def test_a_forearm_swinging_into_a_fixture_is_stopped_held_and_unlocked_5s_later
     assert e.value.where == "forearm_link" and e.value.force_n > 150.0
     assert 0.0 < q1[0] - r.joint_positions()[0] < 1.0  # stopped on the way
     assert r.wrist_force() == pytest.approx(np.zeros(3))  # the wrist felt nothing
-    t_stop, q_stop = r.protective["t_s"], r.joint_positions()
+    t_stop, q_stop = r.protective["t_s"], np.asarray(r.protective["q"])
     r.command_joints(q0)  # ignored while stopped
     cell.step(120)
-    assert np.abs(r.joint_positions() - q_stop).max() < 1e-3  # held where it stopped
+    assert np.abs(r.joint_positions() - q_stop).max() < 1e-3  # held one period back from the contact
+    assert sum(c[9] for c in p.getContactPoints(r.body, box, physicsClientId=cell.client)) < 150.0  # relieved
     with pytest.raises(ProtectiveStop):
         r.step_control()
     waited = r.unlock_protective_stop()
