@@ -866,3 +866,47 @@ def test_a_held_part_pushed_in_under_the_hand_moved_inside_the_loss():
     assert len(p) == 1 and abs(p[0].i_start - a) <= 3 and abs(p[0].i_end - (l1 - clearance)) <= 1
     p, _, _ = with_push(6.0)
     assert len(p) == 1 and abs(p[0].i_end - b) <= 3
+
+
+def test_a_placed_parts_seen_jitter_does_not_take_a_hidden_parts_interval():
+    """_assign_targets: in an interval where the only energy seen is a placed part's (a seated shaft re-locked beside
+    the hand), and the moved part's energy is inferred inside its loss, the moved part is O+: what a placed part is
+    seen doing says nothing of which part the hand moved (a gear hidden for 8.8 s, its seated shaft re-found 1.3 cm
+    off under it, had no procedure at all)."""
+    from pipeline.imitation.segmentation.algorithm1 import _assign_targets
+
+    T, n = 100, 3
+    e, observed = np.zeros((T, n)), np.ones((T, n), bool)
+    e[0:20, 0] = 5.0  # part 0 moved first, seen
+    e[30:50, 1] = 5.0  # part 1 moved next, seen: part 0 is placed from here on
+    e[60:90, 2] = 3.0  # part 2 moved hidden: its energy is inferred inside its loss
+    observed[60:90, 2] = False
+    e[70:75, 0] = 1.0  # part 0, placed, re-locked and seen jittering meanwhile
+    found = _assign_targets([(0, 20), (30, 50), (60, 90)], e, True, observed)
+    assert [t for *_, t in found] == [0, 1, 2]
+    e[70:75, 1] = 1.0  # an unplaced part seen moving: that is where the hand is, not the hidden part
+    assert [t for *_, t in _assign_targets([(0, 20), (30, 50), (60, 90)], e, True, observed)] == [0, 1]
+
+
+def test_only_a_part_carried_somewhere_keeps_the_hand_busy():
+    """occlusion.hand_busy: a kept motion that ends 30 cm from where it began is the hand's; one that ends where it
+    began but for 7 mm (a re-lock a centimetre off, creeping back) is not; one with no rest seen after it counts."""
+    from types import SimpleNamespace
+
+    from pipeline.imitation.segmentation.occlusion import hand_busy
+
+    cfg = KineticEnergyConfig()
+    px = cfg.px_per_m
+    T = 200
+    pos = np.zeros((T, 3, 2))
+    pos[100:, 0, 0] = 0.30 * px  # carried 30 cm
+    pos[:, 1, 0] = 0.0
+    pos[80:100, 1, 0] = np.nan  # covered by the hand, re-found 1.3 cm off, creeping back to 7 mm
+    pos[100:120, 1, 0] = np.linspace(0.013, 0.007, 20) * px
+    pos[120:, 1, 0] = 0.007 * px
+    pos[100:, 2] = np.nan  # never seen again
+    kept = np.zeros((T, 3), bool)
+    kept[60:100, 0] = kept[100:120, 1] = kept[60:100, 2] = True
+    busy = hand_busy(SimpleNamespace(position=pos), kept, cfg, FPS)
+    assert busy[60:100, 0].all() and not busy[:, 1].any() and busy[60:100, 2].all()
+    assert not busy[:60].any() and not busy[120:].any()

@@ -39,6 +39,7 @@ from pipeline.imitation.segmentation.occlusion import (
     _onset_frames,
     _position_near,
     _rest_position,
+    hand_busy,
 )
 from pipeline.imitation.segmentation.reference import _choose_reference
 from pipeline.imitation.segmentation.result import Procedure, Segmentation, SegmentationError
@@ -70,17 +71,23 @@ def _assign_targets(ivs: list[tuple[int, int]], e_moving: np.ndarray, merge: boo
     parts moved is a disturbance (a mounted shaft jostled or re-locked as a gear lands on it), not a procedure:
     it is left out, and the interval after it may go on the procedure before it (a gear going onto its shaft, the
     shaft jostled as it lands, the gear re-found after 3 s under the hand: one procedure;
-    test_a_placed_part_is_no_o_plus_again_and_its_jostle_does_not_split_a_procedure)."""
+    test_a_placed_part_is_no_o_plus_again_and_its_jostle_does_not_split_a_procedure). Nor is a placed part's seen
+    energy the seen motion that outweighs a hidden part's inferred one (a gear hidden 8.8 s while its seated shaft
+    was re-locked beside the hand had no procedure:
+    test_a_placed_parts_seen_jitter_does_not_take_a_hidden_parts_interval)."""
     out: list[tuple[int, int, int]] = []
     placed: set[int] = set()
     for a, b in ivs:
         acc = e_moving[a:b].sum(axis=0)
-        if observed is not None and (seen := (e_moving[a:b] * observed[a:b]).sum(axis=0)).max(initial=0.0) > 0:
-            acc = seen
-        if merge:
+        seen = None if observed is None else (e_moving[a:b] * observed[a:b]).sum(axis=0)
+        if merge:  # a placed part is no candidate, and what it is seen doing says nothing of the hand's part
             acc[list(placed)] = 0.0
-            if not acc.max(initial=0.0) > 0:
-                continue
+            if seen is not None:
+                seen[list(placed)] = 0.0
+        if seen is not None and seen.max(initial=0.0) > 0:
+            acc = seen
+        if merge and not acc.max(initial=0.0) > 0:
+            continue
         tgt = int(np.argmax(acc))
         if merge and out and out[-1][2] == tgt:
             out[-1] = (out[-1][0], b, tgt)
@@ -248,9 +255,10 @@ def detect_procedures(
     f = energy_features(pixels, valid, fps, cfg, mass)
     T, n = f.energy.shape
     masks = [_motion_mask(f, j, cfg, fps, float(mass[j])) for j in range(n)]
-    # again with what the other parts do: a part's motion goes on after a long hold only while no other part moves
-    kept = np.stack([k for k, _, _ in masks], axis=1)
-    masks = [_motion_mask(f, j, cfg, fps, float(mass[j]), others=np.delete(kept, j, axis=1).any(axis=1))
+    # again with what the other parts do: a part's motion goes on after a long hold, and a long loss holds its hidden
+    # move, only while the hand is busy with no other part (occlusion.hand_busy: another part carried somewhere)
+    busy = hand_busy(f, np.stack([k for k, _, _ in masks], axis=1), cfg, fps)
+    masks = [_motion_mask(f, j, cfg, fps, float(mass[j]), others=np.delete(busy, j, axis=1).any(axis=1))
              for j in range(n)]
     moving = np.stack([k for k, _, _ in masks], axis=1)
     cleaned = np.where(np.stack([r for _, r, _ in masks], axis=1), 0.0, f.energy) + np.stack([e for *_, e in masks], 1)

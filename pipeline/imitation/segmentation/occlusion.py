@@ -49,6 +49,26 @@ def _onset_after_grasp(d_px: float, v_px_s: float, fps: float, loss: int, cfg: K
     return _onset_frames(d_px, v_px_s, fps, max(loss - _grasp_frames(cfg, fps), 1))
 
 
+def hand_busy(f: EnergyFeatures, kept: np.ndarray, cfg: KineticEnergyConfig, fps: float) -> np.ndarray:
+    """(T, n) bool: the frames of each part's kept motion that carried it somewhere — from where it was last seen
+    before the run to where it is next seen after it, at least HIDDEN_MOVE_FACTOR × min_displacement_px (2.4 cm),
+    or with no rest seen on a side. One hand moves one part, and what another part does shows the hand busy with it
+    only then: a resting part that the hand, working beside it, covers and nudges, or that the tracker re-locks a
+    centimetre off, moved less (a seated shaft re-found 1.3 cm off under the gear going onto it, creeping back to
+    7 mm, while that gear was hidden 8.8 s: test_only_a_part_carried_somewhere_keeps_the_hand_busy)."""
+    s = int(round(cfg.settle_s * fps))
+    busy = np.zeros_like(kept, dtype=bool)
+    for k in range(kept.shape[1]):
+        pos = f.position[:, k]
+        seen = np.flatnonzero(np.isfinite(pos).all(axis=1))
+        for a, b in _runs(kept[:, k]):
+            before, after = seen[seen < a][-s:], seen[seen >= b][:s]  # the last and the next frames it was seen
+            d = (np.linalg.norm(np.median(pos[after], axis=0) - np.median(pos[before], axis=0))
+                 if len(before) and len(after) else np.nan)
+            busy[a:b, k] = not d < HIDDEN_MOVE_FACTOR * cfg.min_displacement_px  # NaN (a side unseen): busy
+    return busy
+
+
 def _rest_position(pos: np.ndarray, a: int, b: int) -> np.ndarray:
     """Median known position over frames [a, b) of one part, shape (2,); NaN if none."""
     seg = pos[max(a, 0) : max(b, 0)]
@@ -202,9 +222,9 @@ def _hidden_moves(f: EnergyFeatures, j: int, keep: np.ndarray, cfg: KineticEnerg
     test_a_loss_too_short_for_the_hand_to_move_the_part_holds_no_hidden_move), at the constant speed that covers the
     distance in that time (for the "power" form, no speed is known: the noise floor). A loss longer than
     ``max_hidden_motion_s`` is no evidence of when the part moved, unless no other part is seen moving during it
-    (``others`` (T,): another part's kept motion): one hand moves one part, so it was this one (a slow person's gear
-    lost as the hand closed on it and re-found seated 9.9 s later, nothing else moving: without it no procedure
-    at all; test_a_part_hidden_longer_than_a_procedure_while_nothing_else_moves_moved_then).
+    (``others`` (T,): another part carried somewhere, ``hand_busy``): one hand moves one part, so it was this one
+    (a slow person's gear lost as the hand closed on it and re-found seated 9.9 s later, nothing else moving:
+    without it no procedure at all; test_a_part_hidden_longer_than_a_procedure_while_nothing_else_moves_moved_then).
     Glimpses — the part seen for less than t̂ between two losses — are part of the loss: no rest is read from
     them (a gear lowered 3.5 cm onto its seat under the hand and glimpsed for 0.27 s and 0.1 s on the way down: no
     single loss moved it 2.4 cm, and its procedure would end 2.2 s early;
