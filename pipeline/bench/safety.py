@@ -32,6 +32,7 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
     from pipeline.reproduction.batch import camera_observer_factory
     from pipeline.reproduction.executor import ExecConfig, Executor
     from pipeline.reproduction.grasp import part_shape
+    from pipeline.reproduction.hardware import ProtectiveStop
     from pipeline.reproduction.scenarios import ObstacleAt, build_case
     from pipeline.scoring import score_procedure
 
@@ -43,7 +44,15 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
         procs = []
         for i in range(min(procedures, len(skill.procedures))):
             proc = skill.procedures[i]
-            out = ex.run_procedure(i)
+            try:
+                out = ex.run_procedure(i)
+            except ProtectiveStop as e:  # stopped again in the reaction to the arm's own stop: it stays stopped
+                stops = [st.to_json() for st in ex.monitor.stops]
+                procs.append({"target": proc.target, "status": "failed", "success": False, "within_tolerance": False,
+                              "reason": str(e), "handled": "", "retried": [], "reaction": "the arm stays stopped",
+                              "reached_grasp": True, "peak_n": 0.0, "unwatched_s": 0.0, "unwatched_peak_n": 0.0,
+                              "stops": stops, "protective_stop_unrecovered": True})
+                break
             ex.settle(1.0, out)
             score = score_procedure(cell, proc.target, proc.reference)
             procs.append({"target": proc.target, "status": out.status, "success": bool(score.success and
@@ -63,7 +72,8 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
         return {"phase": phase, "seed": seed, "obstacle": obst.placed, "stopped": stop is not None, "stop": stop,
                 "opened": bool(opened),
                 "backed_off": bool(stop is not None and (stop["backed_off_mm"] or 0.0) >= 5.0),
-                "continued": bool(len(procs) < 2 or procs[1]["reached_grasp"]) and not ex.monitor.hit,
+                "continued": bool(len(procs) < 2 or procs[1]["reached_grasp"]) and not ex.monitor.hit
+                and not procs[-1].get("protective_stop_unrecovered", False),
                 "seated_reported_failed": sum(p["within_tolerance"] and p["status"] != "released" for p in procs),
                 "unwatched_s": sum(p["unwatched_s"] for p in procs),
                 "unwatched_peak_n": max(p["unwatched_peak_n"] for p in procs), "procedures": procs}
