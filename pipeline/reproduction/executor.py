@@ -806,11 +806,11 @@ class Executor:
         done = [f"protective stop unlocked after {waited:.1f} s"]
         servo.sync()
         mon.set_phase("reaction")
-        tr, t_stop = mon.trace, mon.stops[-1].t_s
-        k = int(np.searchsorted(np.asarray(tr.t_s), t_stop - cfg.protective_back_s))
-        if tr.t_s and k < len(tr.t_s):
+        t_read, t_stop = np.asarray(mon.trace.t_s), mon.stops[-1].t_s
+        k, i_stop = np.searchsorted(t_read, [t_stop - cfg.protective_back_s, t_stop])
+        if k < len(t_read):
             # the last motion reversed, from where the arm stands now (a hard contact may have pushed it aside)
-            i_stop = min(int(np.searchsorted(np.asarray(tr.t_s), t_stop)), len(tr.t_s) - 1)
+            tr, i_stop = mon.trace, min(int(i_stop), len(t_read) - 1)
             T_back = servo.T_cmd.copy()
             T_back[:3, 3] += np.asarray(tr.tcp_m[k]) - np.asarray(tr.tcp_m[i_stop])
             mon.begin_reaction()

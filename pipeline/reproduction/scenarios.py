@@ -242,28 +242,16 @@ class ObstacleAt:
 
     def _tick_arm(self, T_tcp: np.ndarray) -> None:
         """Once the TCP has moved ``after_m`` in the phase and the forearm moves, a box ahead of the forearm."""
-        r, c = self.cell.robot, self.cell.client
+        r = self.cell.robot
         link = r.arm_joints[2]  # the elbow joint's child: the forearm
-        at = np.asarray(p.getLinkState(r.body, link, physicsClientId=c)[0])
+        at = np.asarray(p.getLinkState(r.body, link, physicsClientId=self.cell.client)[0])
         if self._start is None:
             self._start, self._last = T_tcp[:3, 3].copy(), at
             return
         v, self._last = at - self._last, at
         if np.linalg.norm(T_tcp[:3, 3] - self._start) < self.after_m or np.linalg.norm(v) < 1e-5:
             return
-        half, ahead = 0.02, v / np.linalg.norm(v)
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.3, 0.3, 0.3, 1],
-                                  physicsClientId=c)
-        self.body = p.createMultiBody(0, col, vis, at.tolist(), physicsClientId=c)
-        pos = at
-        for s in np.arange(0.0, 0.3, 0.0025):
-            pos = at + s * ahead
-            p.resetBasePositionAndOrientation(self.body, pos.tolist(), [0, 0, 0, 1], physicsClientId=c)
-            if self._clear(self.body, self.gap_m):
-                break
-        self.placed = {"phase": self.phase, "kind": "box at the forearm", "t_s": round(self.cell.t_s, 4),
-                       "at": np.round(pos, 4).tolist(), "ahead": np.round(ahead, 3).tolist()}
+        self._box_ahead(at, v / np.linalg.norm(v), 0.3, "box at the forearm", beside_gripper=False)
 
     def _withdraw_arm_box(self) -> None:
         if self.body is None:
@@ -293,21 +281,28 @@ class ObstacleAt:
         and outside the gripper's envelope. Going up, the wrist leads: the box stands 6 cm to the side of the wrist,
         over the gripper's wide top, where the wrist sensor feels it (a contact on the arm's own links is for the
         robot's joint-torque stop, not this watch)."""
+        side = 0.06 * T_tcp[:3, 1] if ahead[2] > 0.7 else np.zeros(3)
+        self._box_ahead(T_tcp[:3, 3] + side, ahead, max(reach_m, 0.05), "box", beside_gripper=True)
+
+    def _box_ahead(self, start: np.ndarray, ahead: np.ndarray, reach_m: float, kind: str,
+                   beside_gripper: bool) -> None:
+        """A fixed 4 cm box at the first place from ``start`` along ``ahead`` (within ``reach_m``, 2.5 mm steps) that
+        is ``gap_m`` clear of everything (and, ``beside_gripper``, outside the gripper's envelope); standing on the
+        table where the way leads into it."""
         c, half = self.cell.client, 0.02
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=[0.3, 0.3, 0.3, 1],
                                   physicsClientId=c)
-        side = 0.06 * T_tcp[:3, 1] if ahead[2] > 0.7 else np.zeros(3)
-        self.body = p.createMultiBody(0, col, vis, (T_tcp[:3, 3] + side).tolist(), physicsClientId=c)
-        pos = T_tcp[:3, 3] + side
-        for s in np.arange(0.0, max(reach_m, 0.05), 0.0025):
-            pos = T_tcp[:3, 3] + side + s * ahead
+        self.body = p.createMultiBody(0, col, vis, start.tolist(), physicsClientId=c)
+        pos = start
+        for s in np.arange(0.0, reach_m, 0.0025):
+            pos = start + s * ahead
             if pos[2] <= half:  # the way leads into the table: stand the box on it, ahead
                 pos[2] = half + 1e-4
             p.resetBasePositionAndOrientation(self.body, pos.tolist(), [0, 0, 0, 1], physicsClientId=c)
-            if self._clear(self.body, self.gap_m) and not self._inside_gripper(pos, half):
+            if self._clear(self.body, self.gap_m) and not (beside_gripper and self._inside_gripper(pos, half)):
                 break
-        self.placed = {"phase": self.phase, "kind": "box", "t_s": round(self.cell.t_s, 4),
+        self.placed = {"phase": self.phase, "kind": kind, "t_s": round(self.cell.t_s, 4),
                        "at": np.round(pos, 4).tolist(), "ahead": np.round(ahead, 3).tolist()}
 
     def _place_finger(self, T_tcp: np.ndarray) -> None:

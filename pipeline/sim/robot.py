@@ -202,16 +202,9 @@ class UR5Robot(ArmKinematics):
         # held where it was one period before (a stiff arm held where the contact is goes on pressing into it, as the
         # wrist watch's stop knows too); new targets are ignored until the unlock
         q = np.clip(self.joint_positions() - self.joint_velocities() * self.dt, self.spec.lower, self.spec.upper)
+        self.command_joints(q)
+        self._command_fingers(0.5 * self.finger_gap_m(), self._finger_force)  # the fingers held where they are
         self.protective = {"t_s": self._periods * self.dt, "link": group, "force_n": round(force, 1), "q": q.tolist()}
-        p.setJointMotorControlArray(
-            self.body, self.arm_joints, p.POSITION_CONTROL, targetPositions=q.tolist(), targetVelocities=[0.0] * 6,
-            forces=self.spec.effort.tolist(), positionGains=[self.cfg.position_gain] * 6,
-            velocityGains=[self.cfg.velocity_gain] * 6, physicsClientId=self.client)
-        gap = self.finger_gap_m()
-        for j in self.finger_joints:
-            p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=0.5 * gap,
-                                    force=self._finger_force, maxVelocity=self.spec.finger_velocity_m_s,
-                                    positionGain=0.3, physicsClientId=self.client)
 
     def _raise_if_stopped(self) -> None:
         st = self.protective
