@@ -59,6 +59,12 @@ def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
                    help=f"random seed; the same seed gives the same result (default: {default})")
 
 
+def _ideal_cell(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--ideal-cell", action="store_true",
+                   help=f"simulate a perfect cell (the true camera pose in camera.json and, with a robot, the exact "
+                        f"wrist force); by default {what} (pipeline/sim/realism.py)")
+
+
 def _force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists and is not empty")
 
@@ -101,6 +107,8 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
                    help="with --source realsense: the calibrated camera.json (T_base_cam, width, height, fps)")
     p.add_argument("--seconds", type=float, default=None,
                    help="with --source realsense: how long to record (Ctrl-C stops early and keeps the frames)")
+    _ideal_cell(p, "camera.json is off by a calibration error (up to 5 mm and 1 degree about the work area; the true "
+                   "pose is in gt/camera_true.json, for scoring only)")
     _force(p)
 
     p = sub.add_parser("replay", help="object-centric representation of a recorded RGB-D video + overlay video",
@@ -136,6 +144,8 @@ def build_parser(prog: str = "cli.py") -> argparse.ArgumentParser:
                    help="layout scenario (default: general)")
     p.add_argument("--open-loop", action="store_true",
                    help="the paper's ablation: no re-observation of the part after grasping")
+    _ideal_cell(p, "each case's camera.json is off by a calibration error (up to 5 mm and 1 degree about the work "
+                   "area) and the wrist F/T sensor is noisy, drifts and feels the tool's weight and inertia")
     p.add_argument("--robot", default="sim", metavar="sim|ur:HOST[:HZ]",
                    help="sim: the simulated cell on --cases seeded layouts (default); ur:HOST: a real UR5 over "
                         "ur_rtde (RTDE at 125 Hz, or HZ: 500 on an e-Series), its Robotiq 2F-140 on port 63352 "
@@ -302,7 +312,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
 
     cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout, person=args.person,
-                       camera=args.camera)
+                       camera=args.camera, **({"calibration": None} if args.ideal_cell else {}))
     print_summary(record(args.out, cfg, force=args.force))
     return 0
 
@@ -394,8 +404,11 @@ def cmd_execute(args: argparse.Namespace) -> int:
         report = run_real(args.skill_dir, args.out, args.robot, args.camera_json, open_loop=args.open_loop,
                           force=args.force)
     else:
+        from pipeline.sim.realism import RealCell
+
         report = run_execute(args.skill_dir, args.out, cases=args.cases, seed=args.seed, scenario=args.scenario,
-                             open_loop=args.open_loop, force=args.force)
+                             open_loop=args.open_loop, force=args.force,
+                             real=RealCell.ideal() if args.ideal_cell else RealCell())
     print_summary(report, args.out)
     if viewer is not None:
         viewer.log_execution(args.out, args.rerun)

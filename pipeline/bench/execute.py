@@ -11,9 +11,16 @@ loop on ``--cases`` new layouts per scenario (general / clutter / interference, 
 developing), once closed loop (re-observation after grasp, online goal updates) and once open loop (the
 paper's ablation), on the same layouts. Success per procedure as in DESIGN.md, scored from the simulator
 after the fact.
+
+The cell is the real one by default (pipeline/sim/realism.py): the demo's and every case's camera.json come from
+a calibration with error (each drawn from its seed, up to 5 mm and 1° about the work area) and the wrist F/T
+sensor is noisy, drifts and feels the tool's load; ``--ideal-cell`` runs the perfect cell (its own demo cache).
+The result holds each case's calibration error (scoring only) and the cell's model.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 from pipeline.bench.options import value
 from pipeline.product import ROOT
@@ -35,16 +42,21 @@ def workers() -> int:
     return max(1, value("execute", "workers"))
 
 
-def _skill(seed: int):
+def _skill(seed: int, ideal: bool = False):
     from pipeline.bench.versions import imitation_version, perception_version
     from pipeline.imitation.learn import learn
     from pipeline.representation.replay import replay
     from pipeline.sim.record import RecordConfig, record
 
-    # representation and skill are cached per code version (a tracker or segmentation change relearns them)
-    demo, rep, skill = CACHE / "demo", CACHE / f"repr_{perception_version()}", CACHE / f"skill_{imitation_version()}"
+    # the demo of this bench seed, its camera.json from a calibration with error unless the cell is ideal;
+    # representation and skill cached per code version (a tracker or segmentation change relearns them)
+    name = f"demo{501 + seed}" + ("_ideal" if ideal else "")
+    demo = CACHE / name
+    rep = CACHE / f"{name}_repr_{perception_version()}"
+    skill = CACHE / f"{name}_skill_{imitation_version()}"
     if not (demo / "camera.json").is_file():
-        record(demo, RecordConfig(seed=501 + seed), force=True, progress=False)
+        cfg = RecordConfig(seed=501 + seed)
+        record(demo, cfg if not ideal else dataclasses.replace(cfg, calibration=None), force=True, progress=False)
     if not (rep / "representation.npz").is_file():
         replay(demo, rep, force=True, progress=False)
     if not (skill / "skill.json").is_file():
@@ -55,10 +67,13 @@ def _skill(seed: int):
 def _case(job: tuple) -> dict:
     """One (mode, scenario, case seed) in a worker process: its own output folder."""
     from pipeline.reproduction.batch import run_execute
+    from pipeline.sim.realism import RealCell
 
-    skill, mode, scenario, case_seed = job
-    rep = run_execute(skill, CACHE / f"exec_{mode}_{scenario}" / f"seed{case_seed}", cases=1, seed=case_seed,
-                      scenario=scenario, open_loop=(mode == "open_loop"), force=True)
+    skill, mode, scenario, case_seed, ideal = job
+    cell = "ideal" if ideal else "real"
+    rep = run_execute(skill, CACHE / f"exec_{mode}_{scenario}_{cell}" / f"seed{case_seed}", cases=1, seed=case_seed,
+                      scenario=scenario, open_loop=(mode == "open_loop"), force=True,
+                      real=RealCell.ideal() if ideal else RealCell())
     (c,) = rep.cases
     return {"mode": mode, "scenario": scenario, "seed": c.seed, "wall_s": round(c.wall_s, 1),
             "success": [p.success for p in c.procedures], "collision": [p.collision for p in c.procedures],
@@ -69,22 +84,27 @@ def _case(job: tuple) -> dict:
             "unwatched_peak_n": max((p.unwatched_peak_n for p in c.procedures), default=0.0),
             "peak_without_stop_n": max((p.peak_force_n for p in c.procedures if not p.stops), default=0.0),
             "stops": [{"target": p.target, **st} for p in c.procedures for st in p.stops],
-            "seated_reported_failed": sum(p.within_tolerance and not p.success for p in c.procedures)}
+            "seated_reported_failed": sum(p.within_tolerance and not p.success for p in c.procedures),
+            "calibration_error": c.calibration_error}
 
 
 def run(seed: int = 0) -> dict:
     from pipeline.jobs import Engine
 
-    skill = _skill(seed)
+    ideal = bool(value("execute", "ideal_cell"))
+    skill = _skill(seed, ideal)
     closed, open_ = cases()
-    jobs = [(skill, mode, scenario, SEED0[scenario] + 10 * seed + k)
+    jobs = [(skill, mode, scenario, SEED0[scenario] + 10 * seed + k, ideal)
             for mode, per in (("closed_loop", closed), ("open_loop", open_))
             for scenario, n in per.items() for k in range(n)]
     # Cases are independent (a fresh seeded cell each); --workers processes (or Ray workers, --ray) run them side by
     # side, one core each
     engine = Engine(workers(), value("execute", "ray"))
     per_case = list(engine.map(_case, jobs, desc="execute cases", unit="case", torch_threads=1))
-    result: dict = {"skill": str(skill), "workers": workers(), "scenarios": {}, "per_case": per_case}
+    from pipeline.sim.realism import RealCell
+
+    cell = (RealCell.ideal() if ideal else RealCell()).to_json()
+    result: dict = {"skill": str(skill), "workers": workers(), "cell": cell, "scenarios": {}, "per_case": per_case}
     for mode in ("closed_loop", "open_loop"):
         tot = {"cases": 0, "procedures": 0, "successes": 0, "collisions_detected": 0}
         for scenario in CASES:

@@ -30,6 +30,7 @@ from pipeline.reproduction.safety import plot_force_trace
 from pipeline.reproduction.scenarios import SCENARIOS, build_case
 from pipeline.scoring import score_procedure
 from pipeline.sim.camera import CameraConfig
+from pipeline.sim.realism import RealCell, calibration_error_size
 
 log = logging.getLogger(__name__)
 
@@ -46,22 +47,29 @@ def camera_observer_factory(cell):
 
 def run_case(skill, seed: int, scenario: str, cfg: ExecConfig, observer_factory: Callable = camera_observer_factory,
              camera: CameraConfig | None = None, plot_dir: Path | None = None, progress: bool = True,
-             settle_s: float = 1.0) -> CaseResult:
-    """One seeded simulated layout: the chain run on it, each procedure scored from the simulator's ground truth
-    after its settling."""
+             settle_s: float = 1.0, real: RealCell | None = None) -> CaseResult:
+    """One seeded simulated layout in a cell with the imperfections of ``real`` (default ``RealCell()``): the chain
+    run on it, each procedure scored from the simulator's ground truth after its settling."""
     t_wall = time.perf_counter()
-    case = build_case(seed, scenario, camera)
+    case = build_case(seed, scenario, camera, real=real)
+    calibration = None
+    if case.cell.cfg.calibration_error is not None:
+        calibration = calibration_error_size(case.cell.camera_json()["T_base_cam"],
+                                             case.cell.true_camera_json()["T_base_cam"])
     try:
         def absent(proc) -> str:
             missing = [k for k in (proc.target, proc.reference) if k not in case.cell.bodies]
             return f"not in the scene: {', '.join(missing)}" if missing else ""
 
-        result = run_chain(skill, case.cell, observer_factory(case.cell), cfg, CaseResult(seed, scenario),
+        observer = observer_factory(case.cell)
+        result = run_chain(skill, case.cell, observer, cfg, CaseResult(seed, scenario),
                            score=lambda proc: score_procedure(case.cell, proc.target, proc.reference),
                            absent=absent, events=case.events, plot_dir=plot_dir, progress=progress,
                            settle_s=settle_s, label=f"case seed {seed} ({scenario})")
         if case.events is not None:
             result.interference = getattr(case.events, "moved", None)
+        result.calibration_error = calibration
+        result.levelling = getattr(observer, "correction", None)  # what the table corrected of the calibration
     finally:
         case.cell.close()
     result.wall_s = time.perf_counter() - t_wall
@@ -151,7 +159,10 @@ def _save_trace(out, path: Path, threshold_n: float) -> None:
 
 def run_execute(skill_dir: Path, out: Path, cases: int = 3, seed: int = 0, scenario: str = "general",
                 open_loop: bool = False, force: bool = False, observer_factory: Callable = camera_observer_factory,
-                camera: CameraConfig | None = None, cfg: ExecConfig | None = None) -> ExecutionReport:
+                camera: CameraConfig | None = None, cfg: ExecConfig | None = None,
+                real: RealCell | None = None) -> ExecutionReport:
+    """The skill on ``cases`` seeded layouts, each in a cell with the imperfections of ``real`` (default
+    ``RealCell()``; ``RealCell.ideal()``: ``--ideal-cell``)."""
     from pipeline.imitation.skill import load_skill
 
     if cases < 1:
@@ -161,10 +172,13 @@ def run_execute(skill_dir: Path, out: Path, cases: int = 3, seed: int = 0, scena
     skill = load_skill(skill_dir)
     cfg = cfg or ExecConfig()
     cfg = dataclasses.replace(cfg, closed_loop=not open_loop)
-    report = ExecutionReport(str(skill_dir), cfg.closed_loop, scenario, config=_plain(dataclasses.asdict(cfg)))
+    real = RealCell() if real is None else real
+    report = ExecutionReport(str(skill_dir), cfg.closed_loop, scenario, config=_plain(dataclasses.asdict(cfg)),
+                             cell=real.to_json())
     with atomic_dir(Path(out), force=force) as tmp:
         for k in range(cases):
-            report.add_case(run_case(skill, seed + k, scenario, cfg, observer_factory, camera, plot_dir=tmp))
+            report.add_case(run_case(skill, seed + k, scenario, cfg, observer_factory, camera, plot_dir=tmp,
+                                     real=real))
             report.write(tmp)  # complete and valid after every case
     return report
 

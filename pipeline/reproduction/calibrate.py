@@ -222,6 +222,45 @@ def calibrate(cell, T_base_cam_prior: np.ndarray, cfg: CalibrationConfig | None 
 PRIOR_SIGMA_M, PRIOR_SIGMA_DEG = 0.02, 2.0
 
 
+def table_correction(points_base: np.ndarray, table_z_m: float = 0.0, band_m: float = 0.03,
+                     inlier_m: float = 0.002, min_points: int = 2000,
+                     max_tilt_deg: float = 3.0) -> tuple[np.ndarray | None, dict]:
+    """The correction (4, 4, base frame) that puts the table a camera sees back where the robot stands on it.
+
+    The robot is mounted on the table: its top is the plane z = ``table_z_m`` of the base. A calibration error
+    tilts and lifts the table as the camera, told that calibration, sees it. The table is found among
+    ``points_base`` (n, 3: the camera's points placed with the calibration) within ``band_m`` of that plane by
+    Open3D's RANSAC (``inlier_m``), its inliers refitted by least squares; the correction turns the fitted plane
+    level about the inliers' centroid and moves it onto z = ``table_z_m``. It removes the calibration's tilt and
+    height error, not a turn about the vertical nor a horizontal shift (the table looks the same under both).
+    Returns (None, why) with fewer than ``min_points`` table points or a tilt above ``max_tilt_deg`` (not a
+    calibration's error: another surface, or no table in view). Pinned by
+    tests/reproduction/test_calibrate.py::test_the_table_seen_with_a_tilted_calibration_is_levelled_back."""
+    import open3d as o3d
+
+    P = np.asarray(points_base, float).reshape(-1, 3)
+    P = P[np.abs(P[:, 2] - table_z_m) < band_m]
+    if len(P) < min_points:
+        return None, {"reason": f"{len(P)} points near the table plane (< {min_points})"}
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    o3d.utility.random.seed(0)
+    _, idx = pcd.segment_plane(distance_threshold=inlier_m, ransac_n=3, num_iterations=200)
+    Q = P[np.asarray(idx, int)]
+    if len(Q) < min_points:
+        return None, {"reason": f"{len(Q)} points on the table plane (< {min_points})"}
+    c = Q.mean(axis=0)
+    n = np.linalg.svd(Q - c, full_matrices=False)[2][-1]
+    n = n if n[2] > 0 else -n
+    tilt = math.acos(float(np.clip(n[2], -1.0, 1.0)))
+    if math.degrees(tilt) > max_tilt_deg:
+        return None, {"reason": f"the plane found is {math.degrees(tilt):.1f}° off level (> {max_tilt_deg:g}°)"}
+    axis = np.cross(n, [0.0, 0.0, 1.0])
+    R = np.eye(3) if tilt < 1e-12 else G.axis_angle_to_R(axis / np.linalg.norm(axis), tilt)
+    T = G.make_T(R, np.array([c[0], c[1], table_z_m]) - R @ c)
+    return T, {"tilt_deg": round(math.degrees(tilt), 3), "height_mm": round(1000 * (float(c[2]) - table_z_m), 2),
+               "points": int(len(Q))}
+
+
 def run_calibrate(out, seed: int = 0, camera: str = "default", poses: int | None = None, robot: str = "sim",
                   camera_json=None, force: bool = False, progress: bool = True) -> dict:
     """``python cli.py calibrate``: ``out/camera.json`` with the solved T_base_cam and ``out/calibration.json``.
@@ -249,7 +288,7 @@ def run_calibrate(out, seed: int = 0, camera: str = "default", poses: int | None
         cell = Cell(CellConfig(camera=camera_preset(camera), seed=seed))
         mount_board(cell)
         cell.step(10)
-        T_true = np.asarray(cell.camera_json()["T_base_cam"], float)
+        T_true = np.asarray(cell.true_camera_json()["T_base_cam"], float)
         axis = rng.normal(size=3)
         dR = G.axis_angle_to_R(axis / np.linalg.norm(axis), math.radians(rng.normal(0, PRIOR_SIGMA_DEG)))
         prior = T_true @ G.make_T(dR, rng.normal(0, PRIOR_SIGMA_M, 3))

@@ -82,6 +82,7 @@ class ExecConfig:
     observe_n: int = 3  # static observations fused (closed loop)
     online_period_s: float = 0.5  # re-observation period during the final approach (closed loop)
     final_fraction: float = 0.4  # the last part of the DMP during which it re-observes
+    floor_blend_m: float = 0.01  # the transport brakes onto its floor over ~2 cm (goal.above_floor)
     reobserve_move_m: float = 0.003  # O+ moved more than this at the pre-grasp hover: plan again
     snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
     upright_prior_deg: float = 3.0
@@ -453,7 +454,7 @@ class Executor:
         T, Y = dmp.open_loop()
         pos = np.empty((len(Y), 3))
         for k, y in enumerate(Y):
-            pos[k] = b.tcp_pose(above_floor(G.pq_to_T(y), b.goal, b.floor, b.approach_m))[:3, 3]
+            pos[k] = b.tcp_pose(above_floor(G.pq_to_T(y), b.goal, b.floor, b.approach_m, self.cfg.floor_blend_m))[:3, 3]
         return self.cell.t_s + T, pos
 
     def _follow(self, dmp, proc, b0: Belief) -> None:
@@ -471,7 +472,7 @@ class Executor:
             lat = np.linalg.norm(y[:2] - g_cmd[:2, 3])
             # Above the reference's top until on the axis, and above what it passes over (the demo's own
             # insertion is replaced by the compliant one).
-            T_ref_part = above_floor(G.pq_to_T(y), g_cmd, b0.floor, b0.approach_m)
+            T_ref_part = above_floor(G.pq_to_T(y), g_cmd, b0.floor, b0.approach_m, cfg.floor_blend_m)
             self._check(servo.tick(b0.tcp_pose(T_ref_part)), "transport")  # Eq. (21)
             if cfg.closed_loop and t >= next_obs and t < tau:
                 next_obs = t + cfg.online_period_s

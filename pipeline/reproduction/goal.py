@@ -182,11 +182,18 @@ def path_floor(spec: AssemblySpec, proc, mounted: list[str], margin_m: float) ->
     return PathFloor(np.concatenate(xy), np.concatenate(top), r + FINGER_REACH_M)
 
 
-def above_floor(T_ref_part: np.ndarray, g: np.ndarray, floor: PathFloor, approach_m: float) -> np.ndarray:
+def above_floor(T_ref_part: np.ndarray, g: np.ndarray, floor: PathFloor, approach_m: float,
+                blend_m: float = 0.0) -> np.ndarray:
     """``T_ref_part`` (a transport pose of O+ in O⊥'s frame) raised along O⊥'s +Z to keep O+ ``approach_m`` above
     the goal ``g``'s seat and above the :class:`PathFloor` where it is (the demo's own descent onto the axis is
-    replaced by the compliant insertion)."""
+    replaced by the compliant insertion).
+
+    ``blend_m`` > 0: the raise is a smooth maximum, h + b·ln(1 + e^((z − h)/b)), never below the floor and within
+    b·ln 2 of the plain one, so a descent onto the floor brakes over about 2·b instead of stopping in one control
+    period: a hard maximum stopped a 0.37 m/s descent within 17 ms (26 m/s²; the 1 kg gripper read 27 N at the
+    wrist). Pinned by tests/reproduction/test_goal.py::test_a_descent_onto_the_floor_brakes_instead_of_stopping."""
     T = np.asarray(T_ref_part, float).copy()
     xy = (g[:3, :3].T @ (T[:3, 3] - g[:3, 3]))[:2]
-    T[2, 3] = max(T[2, 3], g[2, 3] + max(approach_m, floor.height(xy)))
+    h = g[2, 3] + max(approach_m, floor.height(xy))
+    T[2, 3] = max(T[2, 3], h) if blend_m <= 0 else h + blend_m * float(np.logaddexp(0.0, (T[2, 3] - h) / blend_m))
     return T

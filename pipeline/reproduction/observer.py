@@ -42,9 +42,12 @@ class Observer(Protocol):
 
 
 class CameraObserver:
-    """Renders the cell's camera and estimates part poses with the perception stage."""
+    """Renders the cell's camera and estimates part poses with the perception stage.
 
-    def __init__(self, cell, camera, perception, min_quality: float = 0.0):
+    ``level_on_table``: the first frame's table corrects the calibration's tilt and height (the robot stands on
+    the table, its top is z = 0 of the base: ``calibrate.table_correction``); ``correction`` says what it did."""
+
+    def __init__(self, cell, camera, perception, min_quality: float = 0.0, level_on_table: bool = True):
         self.cell = cell
         self.camera = camera  # pipeline.io.recording.CameraInfo (T_base_cam from calibration)
         self.perception = perception
@@ -52,6 +55,20 @@ class CameraObserver:
         self.T_base_cam = np.asarray(camera.T_base_cam, float)
         self.frames = 0
         self._depth: np.ndarray | None = None  # the last depth frame (m)
+        self._level = bool(level_on_table)
+        self.correction: dict | None = None  # the table's correction of the calibration, once made
+
+    def _level_on_table(self) -> None:
+        from pipeline.reproduction.calibrate import table_correction
+
+        self._level = False
+        T_fix, info = table_correction(self.points())
+        self.correction = info
+        if T_fix is not None:
+            self.T_base_cam = T_fix @ self.T_base_cam
+            up = getattr(self.perception, "up_cam", None)
+            if isinstance(up, np.ndarray):  # the perception's up in the camera (its trackers share the array)
+                up[:] = self.T_base_cam[:3, :3].T @ np.array([0.0, 0.0, 1.0])
 
     def points(self, stride: int = 2) -> np.ndarray | None:
         """The last observed depth frame as points (n, 3) in the base frame (every ``stride``-th pixel), or None."""
@@ -67,6 +84,8 @@ class CameraObserver:
         frame = self.cell.render()
         self.frames += 1
         self._depth = frame.depth_m
+        if self._level:
+            self._level_on_table()
         T_cam_base = G.invert(self.T_base_cam)
         hints_cam = {k: T_cam_base @ v for k, v in (hints or {}).items()}
         found = self.perception.observe(frame.rgb, frame.depth_m, list(labels), hints=hints_cam or None)

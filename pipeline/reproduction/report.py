@@ -64,6 +64,9 @@ class CaseResult:
     procedures: list[ProcedureRecord] = field(default_factory=list)
     wall_s: float = 0.0
     interference: dict | None = None
+    # how wrong this cell's camera.json was (scoring only; realism.calibration_error_size), None: a perfect one
+    calibration_error: dict | None = None
+    levelling: dict | None = None  # the camera's table levelling of its calibration (CameraObserver.correction)
 
     def to_json(self) -> dict:
         d = {"seed": int(self.seed), "scenario": self.scenario, "procedures": [p.to_json() for p in self.procedures],
@@ -71,6 +74,10 @@ class CaseResult:
              "wall_s": round(self.wall_s, 1)}
         if self.interference is not None:
             d["interference"] = self.interference
+        if self.calibration_error is not None:
+            d["calibration_error"] = self.calibration_error
+        if self.levelling is not None:
+            d["levelling"] = self.levelling
         return d
 
 
@@ -81,6 +88,7 @@ class ExecutionReport:
     scenario: str
     config: dict = field(default_factory=dict)
     cases: list[CaseResult] = field(default_factory=list)
+    cell: dict = field(default_factory=dict)  # the simulated cell's imperfections (RealCell.to_json())
 
     def add_case(self, case: CaseResult) -> None:
         self.cases.append(case)
@@ -99,7 +107,7 @@ class ExecutionReport:
         return {"cases": [c.to_json() for c in self.cases], "success_rate": round(self.success_rate, 4),
                 "procedures": len(procs), "successes": int(sum(p.success for p in procs)),
                 "collisions_detected": int(sum(p.collision for p in procs)), "closed_loop": self.closed_loop,
-                "scenario": self.scenario, "skill": self.skill_dir, "config": self.config}
+                "scenario": self.scenario, "skill": self.skill_dir, "config": self.config, "cell": self.cell}
 
     def write(self, out: Path) -> None:
         out = Path(out)
@@ -144,4 +152,18 @@ class ExecutionReport:
             f"{100 * self.success_rate:.1f} %", "",
             "Success (DESIGN.md): after release and 1 s of settling, O+ relative to O⊥ within 2 mm "
             "laterally, 2 mm in height and 3° of axis tilt of its mounted pose.", "",
+            self.cell_line(), "",
             self.table(markdown=True), "", "## Per procedure", "", self.detail_table(markdown=True), ""])
+
+    def cell_line(self) -> str:
+        """What the simulated cell got wrong on purpose (pipeline/sim/realism.py), and by how much per case."""
+        if not self.cell or self.cell.get("ideal", True):
+            return "Cell: ideal (the true camera pose in camera.json, the exact wrist force)."
+        parts = []
+        if self.cell.get("calibration"):
+            errs = [c.calibration_error for c in self.cases if c.calibration_error]
+            seen = ", ".join(f"{e['work_area_mm']:.1f} mm / {e['rotation_deg']:.2f}°" for e in errs)
+            parts.append(f"camera.json off by a calibration error (at the work area's centre, per case: {seen})")
+        if self.cell.get("ft"):
+            parts.append("a real wrist F/T sensor (noise, drifting zero, tool weight and inertia)")
+        return "Cell: " + "; ".join(parts) + "."

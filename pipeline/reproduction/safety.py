@@ -14,9 +14,12 @@ stepping the world (an arm
 motion, the fingers opening or closing, an observation's hold, the settling between procedures), so no
 interval goes unwatched; the trace records every reading with the phase and whether the watch was armed.
 
-A contact is a change over ``threshold_n`` (10 N) in ``confirm`` consecutive readings (rigid simulated
-contacts give one- or two-period impulses of 10–15 N when gear teeth or a chamfer engage), or a single
-reading over ``hard_limit_n`` (15 N): the debounce never holds back a reaction past 15 N. The watch stops
+A contact is a change over ``threshold_n`` (10 N) in ``confirm`` consecutive fresh readings (rigid simulated
+contacts give one- or two-period impulses of 10–15 N when gear teeth or a chamfer engage; a sensor slower than
+the control rate repeats a sample, which confirms nothing), or a single reading over ``hard_limit_n`` (15 N):
+the debounce never holds back a reaction past 15 N. A sensor on the flange also feels the gripper's inertia
+(1 kg braking at 10 m/s² reads 10 N): the watch removes it, from the TCP's measured acceleration and the robot's
+``tool_mass_kg``. The watch stops
 the arm and the fingers itself, in the period of that reading (the stop command acts from the next
 physics step), and latches ``hit``: every motion and gripper loop polls it and returns. A re-tare is a
 reading too: one asked for while the change exceeds the threshold would hide a contact, so it stops
@@ -132,6 +135,11 @@ class ForceMonitor:
         self._reacting_to = 0
         self._relief = 0.0
         self._q_now: np.ndarray | None = None  # the measured joints at the last reading
+        self._raw: np.ndarray | None = None  # the sensor's last reading as it came
+        self._p_hist: list[np.ndarray] = []  # the TCP's last three measured positions (the tool's acceleration)
+        self._inertia = np.zeros(3)  # the tool's inertial push in the sensor's last fresh sample (sensor frame)
+        # the mass below the wrist sensor whose inertia its readings hold (0: a sensor that does not feel it)
+        self.tool_mass_kg = float(getattr(robot, "tool_mass_kg", 0.0) or 0.0)
         self._q_before: np.ndarray | None = None  # … and one control period before it
         old = getattr(robot, "force_watch", None)  # one watch per robot: a new controller replaces the old one's
         if old is not None:
@@ -153,7 +161,13 @@ class ForceMonitor:
     def _on_period(self) -> None:
         q = self.robot.joint_positions()
         self._q_before, self._q_now = (q if self._q_now is None else self._q_now), q
-        f = self.robot.wrist_force()
+        raw = self.robot.wrist_force()
+        # a sensor slower than the control rate (an FT-300 at 100 Hz, read at 120-500 Hz) repeats its last sample:
+        # a repeat is no new evidence of a contact (it does not count towards ``confirm``)
+        fresh = self._raw is None or not np.array_equal(raw, self._raw)
+        self._raw = raw
+        p_tcp = self.robot.fk(q)[:3, 3]
+        f = self._without_tool_inertia(raw, p_tcp, fresh)
         d = float(np.linalg.norm(f - self.f_ref))
         self.last_force_n, self.last_delta_n = f, d
         t = float(self.clock())
@@ -163,7 +177,7 @@ class ForceMonitor:
         tr.force_n.append(f.tolist())
         tr.phase.append(self.phase)
         tr.watched.append(self.armed)
-        tr.tcp_m.append(self.robot.fk(q)[:3, 3].tolist())
+        tr.tcp_m.append(p_tcp.tolist())
         if not self.armed:
             return
         if self.hit:  # stopped: the contact's peak, until the reaction relieves it
@@ -178,11 +192,29 @@ class ForceMonitor:
         if d > base + self.threshold_n:
             if self._over == 0:
                 self._first_over = t
-            self._over += 1
+            self._over += 1 if fresh or self._over == 0 else 0
         else:
             self._over = 0
         if d > base + self.hard_limit_n or self._over >= self.confirm:
             self._stop(d, t, phase)
+
+    def _without_tool_inertia(self, f: np.ndarray, p_tcp: np.ndarray, fresh: bool) -> np.ndarray:
+        """The reading less the tool's inertia: a sensor on the flange feels the mass below it (``tool_mass_kg``,
+        the gripper) push with −m·a as the arm accelerates (1 kg braking at 10 m/s² reads 10 N). ``a`` is the
+        TCP's acceleration from its last three measured positions (one control period apart), taken when the
+        sensor's sample is fresh and kept while it repeats that sample; a grasped part's own inertia is not
+        removed (0.2 kg at most here). Pinned by
+        tests/sim/test_ft_sensor.py::test_the_tools_inertia_is_no_contact_but_a_push_still_is."""
+        h = self._p_hist
+        h.append(np.asarray(p_tcp, float))
+        if len(h) > 3:
+            h.pop(0)
+        if self.tool_mass_kg <= 0 or len(h) < 3:
+            return f
+        if fresh:
+            a = (h[2] - 2 * h[1] + h[0]) / self.robot.dt ** 2
+            self._inertia = self.tool_mass_kg * (self.robot.R_base_sensor().T @ a)
+        return f + self._inertia
 
     def _stop(self, d: float, t: float, phase: str) -> None:
         """Stop the arm and the fingers, now; latch ``hit``. The arm is sent back to where it was one period

@@ -2,6 +2,7 @@
 
     >>> case = build_case(seed=3, scenario="interference", camera=CameraConfig())
     >>> case.cell, case.layout, case.events      # events: the scenario's hooks for the Executor
+    >>> build_case(3, real=RealCell.ideal())     # a perfect calibration and F/T sensor (default: RealCell())
 
 * ``general``: the parts at random non-overlapping upright poses and yaws (``scene.sample_layout``);
 * ``clutter``: the same plus 4–7 distractor boxes and cylinders among them (the paper's Fig. 8);
@@ -26,6 +27,7 @@ from pipeline.sim.bullet import set_base_T
 from pipeline.sim.camera import CameraConfig
 from pipeline.sim.cell import Cell, CellConfig
 from pipeline.sim.hand import Hand
+from pipeline.sim.realism import RealCell
 from pipeline.sim.robot import RobotConfig
 from pipeline.sim.scene import WORK_AREA_X, WORK_AREA_Y, Layout, add_distractor, part_radius, sample_layout
 
@@ -58,11 +60,17 @@ def wake(cell: Cell, body: int) -> None:
 
 
 def build_case(seed: int, scenario: str = "general", camera: CameraConfig | None = None,
-               settle_s: float = 0.5) -> Case:
+               settle_s: float = 0.5, real: RealCell | None = None) -> Case:
+    """The cell of case ``seed``: its layout, and the imperfections of ``real`` (default ``RealCell()``: a
+    calibration error and a real wrist sensor, both drawn from the seed; pipeline/sim/realism.py)."""
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
     rng = np.random.default_rng([seed, SCENARIOS.index(scenario)])
-    cell = Cell(CellConfig(camera=camera or CameraConfig(), seed=seed, robot=RobotConfig(control_hz=CONTROL_HZ)))
+    real = RealCell() if real is None else real
+    camera = camera or CameraConfig()
+    T_base_cam = camera.to_json_dict()["T_base_cam"]  # the robot base is the world's origin in every case
+    cell = Cell(CellConfig(camera=camera, seed=seed, calibration_error=real.calibration_error(seed, T_base_cam),
+                           robot=RobotConfig(control_hz=CONTROL_HZ, ft_model=real.ft_model(seed))))
     layout = sample_layout(rng, "clutter" if scenario == "clutter" else "general")
     T_lift = G.make_T(np.eye(3), [0.0, 0.0, LIFT_OFF_TABLE_M])
     for name, T in layout.T_world_part.items():

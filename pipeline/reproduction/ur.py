@@ -49,6 +49,9 @@ class URConfig:
     servo_gain: float = 300.0  # servoJ proportional gain (100–2000)
     gripper_port: int = 63352  # the Robotiq URCap's gripper socket
     ft_port: int | None = None  # an FT-300's stream (63351); None: the controller's getActualTCPForce
+    # the gripper below an FT-300 (the 2F-140's datasheet mass): its inertia is in the stream's readings and the
+    # force watch removes it; the controller's own TCP force has the payload model's, so 0 there
+    gripper_mass_kg: float = 1.0
     tcp_check_mm: float = 1.0  # the controller's TCP and our forward kinematics must agree within this
     q_home: tuple[float, ...] = DEFAULT_Q_HOME
     spec_path: Path = ROBOT_DIR / "ur5_2f140.json"
@@ -214,6 +217,7 @@ class URRobot(ArmKinematics):
         self.gripper = gripper if gripper is not None else RobotiqSocket(cfg.host, cfg.gripper_port)
         self.ft = ft
         self.dt = 1.0 / cfg.frequency_hz
+        self.tool_mass_kg = cfg.gripper_mass_kg if ft is not None else 0.0  # whose inertia the readings hold
         self.force_watch = None  # the controller's F/T watch (safety.ForceMonitor sets it)
         self._hooks: list[Callable[[], None]] = []
         self._q_cmd: np.ndarray | None = None

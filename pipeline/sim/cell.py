@@ -59,6 +59,9 @@ class CellConfig:
     work_area_x_m: tuple[float, float] = (0.30, 0.75)
     work_area_y_m: tuple[float, float] = (-0.40, 0.40)
     seed: int = 0  # seeds the camera's depth noise
+    # the calibration's error E (4, 4, base frame; pipeline/sim/realism.py): camera.json holds E · the true pose,
+    # the renderer uses the true one; None: a perfect calibration
+    calibration_error: np.ndarray | None = None
     gui: bool = False
 
     def __post_init__(self) -> None:
@@ -68,6 +71,10 @@ class CellConfig:
                 raise ValueError(f"{name}={rate:g} must divide physics_hz={self.physics_hz:g}")
         if self.table_height_m <= 0:
             raise ValueError(f"table_height_m must be positive, got {self.table_height_m}")
+        if self.calibration_error is not None:
+            self.calibration_error = np.asarray(self.calibration_error, float)
+            if self.calibration_error.shape != (4, 4):
+                raise ValueError(f"calibration_error must be 4x4, got shape {self.calibration_error.shape}")
 
     def to_json_dict(self) -> dict:
         """The resolved configuration as JSON-ready values (to log and save beside outputs)."""
@@ -177,7 +184,15 @@ class Cell:
         return cam.render(self.client, self.cfg.camera, rng if rng is not None else self.rng)
 
     def camera_json(self) -> dict:
-        """``camera.json`` of DESIGN.md for this cell (T_base_cam relative to the robot base)."""
+        """``camera.json`` of DESIGN.md for this cell as its calibration has it: T_base_cam relative to the robot
+        base, off by ``CellConfig.calibration_error`` (what a real cell's pipeline is told)."""
+        d = self.true_camera_json()
+        if self.cfg.calibration_error is not None:
+            d["T_base_cam"] = (self.cfg.calibration_error @ np.asarray(d["T_base_cam"], float)).tolist()
+        return d
+
+    def true_camera_json(self) -> dict:
+        """``camera.json`` with the simulator's true camera pose (scoring and calibration's own truth only)."""
         return self.cfg.camera.to_json_dict(self.cfg.robot.T_world_base)
 
     def project_world(self, p_world: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -34,6 +34,7 @@ from pipeline.sim.bullet import get_base_T, load_urdf_at
 from pipeline.sim.camera import CAMERAS, CameraConfig, camera_preset, disconnect, render, setup_renderer
 from pipeline.sim.demonstrator import Demonstrator, DemonstratorConfig
 from pipeline.sim.people import PERSON_NAMES, person
+from pipeline.sim.realism import CalibrationError, calibration_error_size
 from pipeline.sim.scene import Layout, add_distractor, sample_layout
 
 TABLE_RGBA = (0.78, 0.74, 0.68, 1.0)
@@ -53,6 +54,9 @@ class RecordConfig:
     physics_hz: float = 240.0
     solver_iterations: int = 20
     max_frames: int | None = None  # stop early (tests); None records the whole demonstration
+    # camera.json's T_base_cam as a calibration found it (pipeline/sim/realism.py; drawn from the seed); None: the
+    # true pose (record --ideal-cell). The camera renders from the true pose either way.
+    calibration: CalibrationError | None = field(default_factory=CalibrationError)
 
     def __post_init__(self) -> None:
         if self.layout not in ("general", "clutter"):
@@ -221,7 +225,12 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
         frame_step = np.asarray(frame_step)
         cam_json = cam.to_json_dict()
         cam_json.update(frames=n, depth_unit="metres per unit", camera_frame="OpenCV: x right, y down, z forward")
+        T_true = np.asarray(cam_json["T_base_cam"], float)
+        if cfg.calibration is not None:  # what the cell's calibration says; the truth goes to gt/ (scoring only)
+            cam_json["T_base_cam"] = (cfg.calibration.draw(cfg.seed, T_true) @ T_true).tolist()
         (tmp / "camera.json").write_text(json.dumps(cam_json, indent=2) + "\n")
+        (tmp / "gt" / "camera_true.json").write_text(json.dumps(
+            {"T_base_cam": T_true.tolist(), **calibration_error_size(cam_json["T_base_cam"], T_true)}, indent=2) + "\n")
         write_index(tmp, n, cfg.fps)
         t = np.arange(n) / cfg.fps
         np.savez_compressed(tmp / "gt" / "poses.npz", labels=np.array(PART_NAMES), t=t,

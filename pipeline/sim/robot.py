@@ -228,6 +228,12 @@ class UR5Robot(ArmKinematics):
         self.hold_fingers()
         return wait * self.dt
 
+    @property
+    def tool_mass_kg(self) -> float:
+        """The mass below the wrist sensor whose weight and inertia its readings hold: the gripper's with a real
+        sensor (``RobotConfig.ft_model``), 0 for the ideal one (contact forces only)."""
+        return 0.0 if self._ft is None else self._ft.mass
+
     def joint_positions(self) -> np.ndarray:
         """Measured arm joint angles (6,), radians."""
         return np.array([s[0] for s in p.getJointStates(self.body, self.arm_joints, physicsClientId=self.client)])

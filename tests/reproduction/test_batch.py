@@ -31,6 +31,10 @@ def test_run_execute_writes_a_complete_execute_json(tmp_path):
     assert set(js) >= {"cases", "success_rate"} and len(js["cases"]) == 1
     case = js["cases"][0]
     assert case["seed"] == 7 and case["scenario"] == "general"
+    # the real cell by default: what it got wrong on purpose, and by how much (scoring only)
+    assert js["cell"]["ideal"] is False and js["cell"]["calibration"]["max_shift_mm"] == 5.0
+    assert 0 < case["calibration_error"]["work_area_mm"] <= 5.0
+    assert "calibration error" in (tmp_path / "exec" / "summary.md").read_text()
     (proc,) = case["procedures"]
     assert FIELDS <= set(proc) and proc["target"] == "shaft1" and proc["reference"] == "baseplate"
     assert proc["success"] is True and js["success_rate"] == 1.0, proc

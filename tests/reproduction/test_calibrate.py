@@ -65,3 +65,38 @@ def test_too_few_poses_is_a_user_error(tmp_path):
     with pytest.raises(UserError, match="at least 3"):
         run_calibrate(tmp_path / "cal", poses=2, progress=False)
     assert not (tmp_path / "cal").exists()
+
+
+def test_the_table_seen_with_a_tilted_calibration_is_levelled_back():
+    """A calibration 0.8° off and 4 mm high shows the table tilted and lifted; its plane (Open3D RANSAC on the
+    depth camera's points) turns and moves the camera pose back to within 0.05° of level and 0.5 mm of the table's
+    height; a turn about the vertical is left as it was (the table looks the same under it)."""
+    from pipeline.reproduction.calibrate import table_correction
+    from pipeline.sim.camera import CameraConfig
+    from pipeline.sim.cell import Cell, CellConfig
+    from pipeline.sim.realism import WORK_AREA_CENTRE_M
+
+    tilt = G.axis_angle_to_R(np.array([1.0, 1.0, 0.0]) / math.sqrt(2), math.radians(0.8))
+    yaw = G.axis_angle_to_R(np.array([0.0, 0.0, 1.0]), math.radians(0.5))
+    c = np.asarray(WORK_AREA_CENTRE_M)
+    E = G.make_T(yaw @ tilt, c - yaw @ tilt @ c + [0.002, -0.001, 0.004])
+    with Cell(CellConfig(camera=CameraConfig(width=320, height=240, fx=300, fy=300), calibration_error=E,
+                         with_robot=False)) as cell:
+        told = np.asarray(cell.camera_json()["T_base_cam"], float)
+        true = np.asarray(cell.true_camera_json()["T_base_cam"], float)
+        frame = cell.render()
+    K = G.intrinsics_matrix(300, 300, 159.5, 119.5)
+    pts = G.transform_points(told, G.depth_to_points(K, frame.depth_m)[frame.depth_m > 0])
+    T_fix, info = table_correction(pts)
+    assert T_fix is not None and 0.6 < info["tilt_deg"] < 1.0
+    fixed = T_fix @ told
+    # level again: the camera's view of "up" agrees with the truth's within 0.05°
+    up_err = math.degrees(math.acos(np.clip((fixed[:3, :3].T @ [0, 0, 1]) @ (true[:3, :3].T @ [0, 0, 1]), -1, 1)))
+    assert up_err < 0.05
+    p_table = np.array([0.55, 0.08, 0.0])  # a table point under the work area, seen with the fixed pose
+    seen = G.transform_points(fixed @ G.invert(true), p_table)
+    assert abs(seen[2]) < 0.0005
+    # the yaw stays: the whole error's rotation is not undone
+    assert math.degrees(float(G.rotation_distance(fixed[:3, :3], true[:3, :3]))) == pytest.approx(0.5, abs=0.1)
+    none, why = table_correction(pts[:100])
+    assert none is None and "points" in why["reason"]

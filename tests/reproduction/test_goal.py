@@ -57,3 +57,22 @@ def test_the_floor_is_free_away_from_the_plate_and_the_goal_height_with_nothing_
     assert engage <= floor.height(np.zeros(2)) <= engage + 0.010
     T_low = G.make_T(np.eye(3), proc.goal_pose[:3, 3] + [0.4, 0.0, 0.001])
     np.testing.assert_allclose(above_floor(T_low, proc.goal_pose, floor, 0.0), T_low)
+
+
+def test_a_descent_onto_the_floor_brakes_instead_of_stopping():
+    """A DMP coming down at 0.37 m/s onto the floor: the hard raise stops it within one 120 Hz period; blended over
+    1 cm it brakes at a few m/s² (a 1 kg gripper then reads a few newtons), never goes below the floor, and far
+    above it follows the DMP exactly."""
+    spec, proc, _ = _shaft1_after_shaft2()
+    floor = path_floor(spec, proc, [], MARGIN)
+    g = proc.goal_pose
+    h = g[2, 3] + floor.height(np.zeros(2))
+    dt, v = 1 / 120, 0.37
+    zs = h + 0.08 - v * dt * np.arange(60)  # straight down onto the goal's axis, through the floor
+    out = {}
+    for blend in (0.0, 0.01):
+        z = np.array([above_floor(G.make_T(np.eye(3), [*g[:2, 3], zi]), g, floor, 0.0, blend)[2, 3] for zi in zs])
+        assert np.all(z >= h - 1e-12)
+        out[blend] = np.abs(np.diff(z, 2)).max() / dt ** 2
+        assert z[0] == pytest.approx(zs[0], abs=1e-5)  # 8 cm above: the DMP's own height
+    assert out[0.0] > 20.0 and out[0.01] < 5.0

@@ -38,6 +38,7 @@ from gt_helpers import GroundTruthObserver, synthetic_skill  # noqa: E402
 from pipeline.io.execution_trace import ProcedureTrace, trace_name  # noqa: E402
 from pipeline.reproduction.batch import run_execute  # noqa: E402
 from pipeline.sim.camera import CameraConfig  # noqa: E402
+from pipeline.sim.realism import RealCell  # noqa: E402
 
 FIXTURE = Path(__file__).with_name("refactor_outcomes.json")
 # name: (parts in order, seed, scenario, open loop)
@@ -64,8 +65,8 @@ def run_outcomes(name: str) -> list[dict]:
         tmp = Path(tmp)
         synthetic_skill(parts).save(tmp / "skill" / "skill.json")
         rep = run_execute(tmp / "skill", tmp / "exec", cases=1, seed=seed, scenario=scenario, open_loop=open_loop,
-                          camera=cam, observer_factory=lambda cell: GroundTruthObserver(cell, 0.0005, 0.005,
-                                                                                      seed=seed))
+                          camera=cam, real=RealCell.ideal(),  # the fixture is the ideal cell's
+                          observer_factory=lambda cell: GroundTruthObserver(cell, 0.0005, 0.005, seed=seed))
         rows = []
         for k, p in enumerate(rep.cases[0].procedures):
             path = tmp / "exec" / "traces" / trace_name(seed, k + 1, p.target)

@@ -4,6 +4,7 @@ zero, tool load and range — and the 10 N watch on it, without false stops in m
 from __future__ import annotations
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from pipeline import geometry as G
@@ -65,11 +66,49 @@ def test_the_tool_weighs_on_the_sensor_and_pushes_with_its_inertia():
         mon = ForceMonitor(r, 10.0)
         mon.rebase("transport")
         servo = Servo(r, mon)
-        peak = 0.0
+        raw = []
+        r.add_control_hook(lambda: raw.append(r.wrist_force()))
         T = r.fk() @ G.make_T(np.eye(3), [0.25, 0.0, 0.0])
         assert servo.joint_move(T) == "ok" and not mon.hit  # a fast move is no collision...
-        peak = max(mon.trace.delta_n)
-        assert 0.3 < peak < 5.0  # ...though the tool's inertia shows in the reading
+        raw_peak = np.linalg.norm(np.asarray(raw) - raw[0], axis=1).max()
+        assert 0.3 < raw_peak < 5.0  # ...though the tool's inertia shows in the reading
+        assert max(mon.trace.delta_n) < 0.5 * raw_peak  # and the watch takes it out
+    finally:
+        cell.close()
+
+
+def _servo_at(servo, r, T0, v_m_s: float, seconds: float):
+    """Targets along +x of the base at ``v_m_s``, one per control period, then held: an abrupt stop."""
+    for k in range(int(seconds / r.dt)):
+        T = T0.copy()
+        T[0, 3] += v_m_s * r.dt * (k + 1)
+        servo.tick(T)
+    return T
+
+
+def test_the_tools_inertia_is_no_contact_but_a_push_still_is():
+    """An arm stopped dead from 0.4 m/s brakes at well over 10 m/s²: the 1 kg gripper's inertia alone reads more
+    than the 10 N threshold, which the watch takes out; driven slowly into a box, the gripper still stops on it."""
+    cell = _cell(noise_n=(0.0, 0.0, 0.0), drift_n_per_sqrt_s=0.0)
+    try:
+        r = cell.robot
+        r.step_control(5)
+        mon = ForceMonitor(r, 10.0)
+        mon.rebase("transport")
+        servo = Servo(r, mon)
+        raw = []
+        r.add_control_hook(lambda: raw.append(r.wrist_force()))
+        T = _servo_at(servo, r, r.fk(), 0.4, 0.4)
+        for _ in range(30):
+            servo.tick(T)
+        assert np.linalg.norm(np.asarray(raw) - raw[0], axis=1).max() > 10.0  # the reading as it comes
+        assert not mon.hit and max(mon.trace.delta_n) < 5.0
+        # a fixed wall ahead of the fingers, the arm driven into it at 5 cm/s: a contact all the same
+        tip = r.fk()[:3, 3] + np.array([0.0, 0.0, -0.01])
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, 0.15, 0.05], physicsClientId=cell.client)
+        p.createMultiBody(0, col, -1, (tip + [0.08, 0.0, 0.0]).tolist(), physicsClientId=cell.client)
+        _servo_at(servo, r, T, 0.05, 2.0)
+        assert mon.hit
     finally:
         cell.close()
 

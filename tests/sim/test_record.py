@@ -152,3 +152,12 @@ def test_export_refuses_a_folder_that_is_no_recording(tmp_path):
 
     with pytest.raises(UserError, match="no gt/boxes.npz"):
         export([tmp_path], tmp_path / "ds", progress=False)
+
+
+def test_camera_json_holds_a_calibrations_error_and_gt_the_true_pose(short_demo):
+    out, _ = short_demo
+    told = np.asarray(json.loads((out / "camera.json").read_text())["T_base_cam"], float)
+    true = json.loads((out / "gt" / "camera_true.json").read_text())
+    cam = RecordConfig(seed=3, width=128, height=96).calibration
+    np.testing.assert_allclose(told, cam.draw(3) @ np.asarray(true["T_base_cam"], float), atol=1e-12)
+    assert 0 < true["work_area_mm"] <= cam.max_shift_mm and 0 < true["rotation_deg"] <= cam.max_rotation_deg
