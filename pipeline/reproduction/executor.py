@@ -98,7 +98,9 @@ class ExecConfig:
     press_tilt_deg: float = 2.5
     press_force_n: float = 6.0
     press_tries: int = 2
-    jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
+    jaw_centring: bool = True  # the grasp plan: a round part's axis is on the jaws' centre line (belief.jaw_centred)
+    # ... and the part as the camera sees it in the hand (see _in_hand): off, the offset it is seen at is kept
+    jaw_centring_in_hand: bool = False
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
@@ -661,11 +663,17 @@ class Executor:
         return self._avg.setdefault(key, PoseAverager()).add(T)
 
     def _in_hand(self, T_b_tcp: np.ndarray, T_b_part: np.ndarray, b: Belief) -> np.ndarray:
-        """T_part_tcp measured in the hand (belief.in_hand_pose: upright between the pads, the grasp's depth),
-        centred between the jaws."""
+        """T_part_tcp measured in the hand (belief.in_hand_pose: upright between the pads, the grasp's depth).
+
+        Not centred between the jaws (``jaw_centring_in_hand``): the pads centre the part in the robot's frame,
+        but the camera sees it, and O⊥ beside it, in its own. Under a calibration error of δ along the closing
+        axis the centred part is seen δ off; Eq. 21 composes T_part_tcp with the camera's O⊥, so the offset seen
+        keeps both in one frame, where zeroing it moves the part δ off its seat (gear0 let go 7.5 mm beside its
+        peg on a development case with a 2.9 mm / 0.49° calibration error). Pinned by
+        tests/reproduction/test_executor.py::test_a_calibration_error_along_the_jaws_does_not_move_the_part_off_its_seat."""
         T_part_tcp = in_hand_pose(T_b_tcp, T_b_part, math.radians(self.cfg.upright_prior_deg),
                                   b.T_part_tcp_grasp if self.cfg.grasp_depth_prior else None)
-        return jaw_centred(T_part_tcp) if self.cfg.jaw_centring else T_part_tcp
+        return jaw_centred(T_part_tcp) if self.cfg.jaw_centring_in_hand else T_part_tcp
 
     # ------------------------------------------------------------------ watched motion, gripper and observation
     def _event(self, phase: str) -> None:

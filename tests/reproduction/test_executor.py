@@ -74,6 +74,23 @@ def test_shaft_is_inserted_into_its_hole_from_1mm_observations(cell, seed):
     assert not out.collision and out.peak_force_n < 10.0  # insertion forces stay below the collision threshold
 
 
+@pytest.mark.parametrize("in_hand_centring", [False, True])
+def test_a_calibration_error_along_the_jaws_does_not_move_the_part_off_its_seat(cell, in_hand_centring):
+    """The camera sees every part 5 mm off in x and in y (a calibration's error); the pads centre the shaft in the
+    robot's frame, where the camera sees it off. Kept as seen in the hand, its offset cancels against the plate
+    seen just as far off (Eq. 21): seated. Centred between the jaws in the camera's frame instead, it is let go
+    beside its hole by the error's part along the jaws."""
+    ex = _executor(cell, sigma_m=0.0002, sigma_deg=0.2, seed=3, bias=[0.005, 0.005, 0.0])
+    ex.cfg.jaw_centring_in_hand = in_hand_centring
+    out = ex.run_procedure(0)
+    cell.step_seconds(1.0)
+    score = score_procedure(cell, "shaft1", "baseplate")
+    if in_hand_centring:
+        assert not score.success and score.lateral_mm > 2.0, score
+    else:
+        assert out.status == "released" and score.success and not out.collision, (out, score)
+
+
 def test_shaft_goal_read_high_is_found_by_force(cell):
     """A shaft standing in its hole shows only its upper part: its learned goal height can be ~10 mm high (demo
     501: shaft2 +9.8 mm). Without the CAD refinement of the goal, the insertion finds the bottom by force below
