@@ -67,11 +67,13 @@ class InsertConfig:
     yaw_speed_rad_s: float = 0.12
     # A part landing flat beside the entry (further off than the ~2 mm the two 1 mm chamfers capture) is found by an
     # Archimedean spiral out to spiral_radius_m, spiral_turns turns (pitch 1 mm) in spiral_s: gears landed 3.9 mm off
-    # on a mounted shaft's top (a lean the camera underestimates), where 1.5 mm did not reach
+    # on a mounted shaft's top (a lean the camera underestimates), where 1.5 mm did not reach; the spiral is centred
+    # where the lateral compliance has left the part when it stalls, up to a millimetre further off, so it reaches 5 mm
+    # (a shaft 3.5 mm beside its hole, 8 noise seeds: 4 seated with 4 mm, 5 with 5 mm; the others stall or collide)
     # (tests/reproduction/test_executor.py::test_shaft_landing_beside_its_hole_finds_it_by_the_spiral_search).
-    spiral_radius_m: float = 0.004
-    spiral_turns: float = 4.0
-    spiral_s: float = 8.0
+    spiral_radius_m: float = 0.005
+    spiral_turns: float = 5.0
+    spiral_s: float = 10.0
     spiral_found_m: float = 0.0005  # the part went this far down during the spiral: found, the spiral stops there
     # The fine spiral (3 turns in 4 s, compliant, search push) for a part stuck in the entry's chamfer, or after the
     # wide one found the entry: a wide one there dragged a shaft 1.9 mm into its hole and wedged it.
