@@ -101,6 +101,7 @@ class ExecConfig:
     jaw_centring: bool = True  # the grasp plan: a round part's axis is on the jaws' centre line (belief.jaw_centred)
     # ... and the part as the camera sees it in the hand (see _in_hand): off, the offset it is seen at is kept
     jaw_centring_in_hand: bool = False
+    in_hand_fuse_m: float = 0.03  # the part in the hand is averaged over estimates taken this close (see _fuse)
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
@@ -177,6 +178,7 @@ class Executor:
         # (tests/reproduction/test_executor.py::test_the_clamped_plate_is_believed_from_all_its_views_of_the_case).
         self._plate = PoseAverager(fixed=True)
         self._avg: dict[str, PoseAverager] = {}  # this attempt's estimates of the reference and the in-hand pose
+        self._avg_at: dict[str, np.ndarray] = {}  # where (TCP, m) the in-hand average began
         self._held_width: float | None = None  # the width of the part between the pads, while held
         self.belief: Belief | None = None  # what the insertion acts on, for diagnostics (set at "insert")
         self.q_home = np.asarray(self.robot.q_home, float)
@@ -192,7 +194,7 @@ class Executor:
         self.monitor.new_log()
         out.stops, out.force_trace = self.monitor.stops, self.monitor.trace
         for attempt in range(1 + max(0, self.cfg.retries)):
-            self._avg = {}
+            self._avg, self._avg_at = {}, {}
             self._held_width = None
             try:
                 if self.monitor.hit:
@@ -424,7 +426,8 @@ class Executor:
         hint = {P: b.T_base_tcp @ G.invert(plan.T_part_tcp)}
         inhand = self._observe(list(dict.fromkeys([P, R, "baseplate"])), hints=hint, n=self.cfg.observe_n)
         if P in inhand:
-            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, inhand[P].T_base_part, b))
+            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, inhand[P].T_base_part, b),
+                                      at=b.T_base_tcp[:3, 3])
             out.slip_mm = 1e3 * float(np.linalg.norm(b.T_part_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
         if "baseplate" in inhand:
             self._seen_ref("baseplate", inhand["baseplate"].T_base_part, b.seen)
@@ -515,7 +518,8 @@ class Executor:
             if k in obs and k != "baseplate":
                 b.seen[k] = self._seen_ref(k, obs[k].T_base_part, b.seen)
         if P in obs:
-            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, obs[P].T_base_part, b))
+            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, obs[P].T_base_part, b),
+                                      at=b.T_base_tcp[:3, 3])
         b.goal = self._goal(proc, b)
         return b
 
@@ -657,9 +661,19 @@ class Executor:
         place does not apply."""
         return not any(q.target == name and q.reference != "baseplate" for q in self.skill.procedures)
 
-    def _fuse(self, key: str, T: np.ndarray) -> np.ndarray:
+    def _fuse(self, key: str, T: np.ndarray, at: np.ndarray | None = None) -> np.ndarray:
         """Average with this procedure's earlier estimates of the same rigid pose (closed loop): the reference
-        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n."""
+        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n.
+
+        ``at`` (the TCP's position, m): the part in the hand is averaged only over estimates taken within
+        ``in_hand_fuse_m`` of where its current average began. What the camera's calibration has wrong turns with
+        the place (a residual turn of 0.3° makes two estimates taken 30 cm apart disagree by 1.5 mm), and Eq. 21
+        needs the in-hand estimate of the place where O⊥ is seen with it, near the goal (pinned by
+        tests/reproduction/test_executor.py::test_the_part_in_the_hand_is_averaged_only_near_where_it_was_seen)."""
+        if at is not None:
+            start = self._avg_at.get(key)
+            if start is None or np.linalg.norm(np.asarray(at) - start) > self.cfg.in_hand_fuse_m:
+                self._avg[key], self._avg_at[key] = PoseAverager(), np.asarray(at, float).copy()
         return self._avg.setdefault(key, PoseAverager()).add(T)
 
     def _in_hand(self, T_b_tcp: np.ndarray, T_b_part: np.ndarray, b: Belief) -> np.ndarray:

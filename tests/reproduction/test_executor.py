@@ -91,6 +91,19 @@ def test_a_calibration_error_along_the_jaws_does_not_move_the_part_off_its_seat(
         assert out.status == "released" and score.success and not out.collision, (out, score)
 
 
+def test_the_part_in_the_hand_is_averaged_only_near_where_it_was_seen(cell):
+    """Two in-hand estimates 1 cm apart are one average; one taken 10 cm further on (where a calibration's residual
+    turn moves what the camera sees) starts a new one, and the reference's average is left alone."""
+    ex = _executor(cell)
+    p0 = np.array([0.5, 0.0, 0.2])
+    A, B, C = (G.make_T(np.eye(3), [0.0, 0.0, z]) for z in (0.010, 0.012, 0.013))  # within the 4 mm of one pose
+    ex._fuse("hand", A, at=p0)
+    np.testing.assert_allclose(ex._fuse("hand", B, at=p0 + [0.01, 0.0, 0.0])[2, 3], 0.011)
+    np.testing.assert_allclose(ex._fuse("hand", C, at=p0 + [0.11, 0.0, 0.0]), C)
+    ex._fuse("ref", A)
+    np.testing.assert_allclose(ex._fuse("ref", B)[2, 3], 0.011)
+
+
 def test_shaft_goal_read_high_is_found_by_force(cell):
     """A shaft standing in its hole shows only its upper part: its learned goal height can be ~10 mm high (demo
     501: shaft2 +9.8 mm). Without the CAD refinement of the goal, the insertion finds the bottom by force below
