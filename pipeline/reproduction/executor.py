@@ -82,6 +82,7 @@ class ExecConfig:
     observe_n: int = 3  # static observations fused (closed loop)
     online_period_s: float = 0.5  # re-observation period during the final approach (closed loop)
     final_fraction: float = 0.4  # the last part of the DMP during which it re-observes
+    floor_blend_m: float = 0.01  # the transport brakes onto its floor over ~2 cm (goal.above_floor)
     reobserve_move_m: float = 0.003  # O+ moved more than this at the pre-grasp hover: plan again
     snap_goal_to_cad: bool = True  # a learned goal within 4 mm / 5° of the CAD mounted pose is refined to it
     upright_prior_deg: float = 3.0
@@ -97,7 +98,10 @@ class ExecConfig:
     press_tilt_deg: float = 2.5
     press_force_n: float = 6.0
     press_tries: int = 2
-    jaw_centring: bool = True  # in the hand, a round part's axis is on the jaws' centre line (see _in_hand)
+    jaw_centring: bool = True  # the grasp plan: a round part's axis is on the jaws' centre line (belief.jaw_centred)
+    # ... and the part as the camera sees it in the hand (see _in_hand): off, the offset it is seen at is kept
+    jaw_centring_in_hand: bool = False
+    in_hand_fuse_m: float = 0.03  # the part in the hand is averaged over estimates taken this close (see _fuse)
     grasp_depth_prior: bool = True  # in the hand, the part's position along the approach axis is the grasp's
     engage_margin_m: float = 0.006
     release_engaged_m: float = 0.004  # a part this deep on its shaft / in its hole is let go if it sticks
@@ -174,6 +178,7 @@ class Executor:
         # (tests/reproduction/test_executor.py::test_the_clamped_plate_is_believed_from_all_its_views_of_the_case).
         self._plate = PoseAverager(fixed=True)
         self._avg: dict[str, PoseAverager] = {}  # this attempt's estimates of the reference and the in-hand pose
+        self._avg_at: dict[str, np.ndarray] = {}  # where (TCP, m) the in-hand average began
         self._held_width: float | None = None  # the width of the part between the pads, while held
         self.belief: Belief | None = None  # what the insertion acts on, for diagnostics (set at "insert")
         self.q_home = np.asarray(self.robot.q_home, float)
@@ -189,7 +194,7 @@ class Executor:
         self.monitor.new_log()
         out.stops, out.force_trace = self.monitor.stops, self.monitor.trace
         for attempt in range(1 + max(0, self.cfg.retries)):
-            self._avg = {}
+            self._avg, self._avg_at = {}, {}
             self._held_width = None
             try:
                 if self.monitor.hit:
@@ -421,7 +426,8 @@ class Executor:
         hint = {P: b.T_base_tcp @ G.invert(plan.T_part_tcp)}
         inhand = self._observe(list(dict.fromkeys([P, R, "baseplate"])), hints=hint, n=self.cfg.observe_n)
         if P in inhand:
-            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, inhand[P].T_base_part, b))
+            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, inhand[P].T_base_part, b),
+                                      at=b.T_base_tcp[:3, 3])
             out.slip_mm = 1e3 * float(np.linalg.norm(b.T_part_tcp[:3, 3] - plan.T_part_tcp[:3, 3]))
         if "baseplate" in inhand:
             self._seen_ref("baseplate", inhand["baseplate"].T_base_part, b.seen)
@@ -453,7 +459,7 @@ class Executor:
         T, Y = dmp.open_loop()
         pos = np.empty((len(Y), 3))
         for k, y in enumerate(Y):
-            pos[k] = b.tcp_pose(above_floor(G.pq_to_T(y), b.goal, b.floor, b.approach_m))[:3, 3]
+            pos[k] = b.tcp_pose(above_floor(G.pq_to_T(y), b.goal, b.floor, b.approach_m, self.cfg.floor_blend_m))[:3, 3]
         return self.cell.t_s + T, pos
 
     def _follow(self, dmp, proc, b0: Belief) -> None:
@@ -471,7 +477,7 @@ class Executor:
             lat = np.linalg.norm(y[:2] - g_cmd[:2, 3])
             # Above the reference's top until on the axis, and above what it passes over (the demo's own
             # insertion is replaced by the compliant one).
-            T_ref_part = above_floor(G.pq_to_T(y), g_cmd, b0.floor, b0.approach_m)
+            T_ref_part = above_floor(G.pq_to_T(y), g_cmd, b0.floor, b0.approach_m, cfg.floor_blend_m)
             self._check(servo.tick(b0.tcp_pose(T_ref_part)), "transport")  # Eq. (21)
             if cfg.closed_loop and t >= next_obs and t < tau:
                 next_obs = t + cfg.online_period_s
@@ -512,7 +518,8 @@ class Executor:
             if k in obs and k != "baseplate":
                 b.seen[k] = self._seen_ref(k, obs[k].T_base_part, b.seen)
         if P in obs:
-            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, obs[P].T_base_part, b))
+            b.T_part_tcp = self._fuse("hand", self._in_hand(b.T_base_tcp, obs[P].T_base_part, b),
+                                      at=b.T_base_tcp[:3, 3])
         b.goal = self._goal(proc, b)
         return b
 
@@ -654,17 +661,33 @@ class Executor:
         place does not apply."""
         return not any(q.target == name and q.reference != "baseplate" for q in self.skill.procedures)
 
-    def _fuse(self, key: str, T: np.ndarray) -> np.ndarray:
+    def _fuse(self, key: str, T: np.ndarray, at: np.ndarray | None = None) -> np.ndarray:
         """Average with this procedure's earlier estimates of the same rigid pose (closed loop): the reference
-        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n."""
+        at rest and the part in the hand are observed 10-20 times per procedure; noise falls with √n.
+
+        ``at`` (the TCP's position, m): the part in the hand is averaged only over estimates taken within
+        ``in_hand_fuse_m`` of where its current average began. What the camera's calibration has wrong turns with
+        the place (a residual turn of 0.3° makes two estimates taken 30 cm apart disagree by 1.5 mm), and Eq. 21
+        needs the in-hand estimate of the place where O⊥ is seen with it, near the goal (pinned by
+        tests/reproduction/test_executor.py::test_the_part_in_the_hand_is_averaged_only_near_where_it_was_seen)."""
+        if at is not None:
+            start = self._avg_at.get(key)
+            if start is None or np.linalg.norm(np.asarray(at) - start) > self.cfg.in_hand_fuse_m:
+                self._avg[key], self._avg_at[key] = PoseAverager(), np.asarray(at, float).copy()
         return self._avg.setdefault(key, PoseAverager()).add(T)
 
     def _in_hand(self, T_b_tcp: np.ndarray, T_b_part: np.ndarray, b: Belief) -> np.ndarray:
-        """T_part_tcp measured in the hand (belief.in_hand_pose: upright between the pads, the grasp's depth),
-        centred between the jaws."""
+        """T_part_tcp measured in the hand (belief.in_hand_pose: upright between the pads, the grasp's depth).
+
+        Not centred between the jaws (``jaw_centring_in_hand``): the pads centre the part in the robot's frame,
+        but the camera sees it, and O⊥ beside it, in its own. Under a calibration error of δ along the closing
+        axis the centred part is seen δ off; Eq. 21 composes T_part_tcp with the camera's O⊥, so the offset seen
+        keeps both in one frame, where zeroing it moves the part δ off its seat (gear0 let go 7.5 mm beside its
+        peg on a development case with a 2.9 mm / 0.49° calibration error). Pinned by
+        tests/reproduction/test_executor.py::test_a_calibration_error_along_the_jaws_does_not_move_the_part_off_its_seat."""
         T_part_tcp = in_hand_pose(T_b_tcp, T_b_part, math.radians(self.cfg.upright_prior_deg),
                                   b.T_part_tcp_grasp if self.cfg.grasp_depth_prior else None)
-        return jaw_centred(T_part_tcp) if self.cfg.jaw_centring else T_part_tcp
+        return jaw_centred(T_part_tcp) if self.cfg.jaw_centring_in_hand else T_part_tcp
 
     # ------------------------------------------------------------------ watched motion, gripper and observation
     def _event(self, phase: str) -> None:
