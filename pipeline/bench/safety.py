@@ -26,9 +26,14 @@ HARD_LIMIT_N = 15.0
 
 
 def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | None = None,
-                   procedures: int = 2) -> dict:
+                   procedures: int = 2, real=None) -> dict:
     """One case: ``skill``'s first ``procedures`` procedures on the general layout ``seed``, an obstacle in
-    ``phase`` of the first one. Returns the case's record (see the module)."""
+    ``phase`` of the first one. Returns the case's record (see the module).
+
+    ``real`` (pipeline/sim/realism.py): by default the real wrist sensor (noise, drift, the gripper's inertia) with
+    a perfect calibration: this bench measures the watch, and a calibration's error changes which phases a case
+    reaches at all (the obstacle of the release is never placed where the insertion before it fails)."""
+    from pipeline.sim.realism import RealCell
     from pipeline.reproduction.batch import camera_observer_factory
     from pipeline.reproduction.executor import ExecConfig, Executor
     from pipeline.reproduction.grasp import part_shape
@@ -36,7 +41,7 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
     from pipeline.reproduction.scenarios import ObstacleAt, build_case
     from pipeline.scoring import score_procedure
 
-    case = build_case(seed, "general")
+    case = build_case(seed, "general", real=RealCell(calibration=None) if real is None else real)
     cell = case.cell
     try:
         obst = ObstacleAt(cell, phase, procedure=0, rng=np.random.default_rng(seed))
