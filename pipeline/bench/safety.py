@@ -33,13 +33,13 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
     ``real`` (pipeline/sim/realism.py): by default the real wrist sensor (noise, drift, the gripper's inertia) with
     a perfect calibration: this bench measures the watch, and a calibration's error changes which phases a case
     reaches at all (the obstacle of the release is never placed where the insertion before it fails)."""
-    from pipeline.sim.realism import RealCell
     from pipeline.reproduction.batch import camera_observer_factory
     from pipeline.reproduction.executor import ExecConfig, Executor
     from pipeline.reproduction.grasp import part_shape
     from pipeline.reproduction.hardware import ProtectiveStop
     from pipeline.reproduction.scenarios import ObstacleAt, build_case
     from pipeline.scoring import score_procedure
+    from pipeline.sim.realism import RealCell
 
     case = build_case(seed, "general", real=RealCell(calibration=None) if real is None else real)
     cell = case.cell
