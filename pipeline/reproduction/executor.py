@@ -25,8 +25,9 @@ The watch (safety.py) reads every control period of every motion, gripper action
 and stops the arm itself; the reaction opens the gripper (force-limited), backs off and retreats upward,
 all watched. Then the camera decides: a part seen seated is mounted ("seated; contact during release,
 handled") and what depends on it goes on; a part seen standing on the table is picked again
-(``ExecConfig.retries``); otherwise the procedure failed. Where O+ goes and the heights around it are
-in goal.py; the priors that turn estimates into beliefs in belief.py.
+(``ExecConfig.retries``); otherwise the procedure failed. A part stuck above its seat is lifted clear,
+looked at again and inserted again before it is let go (``ExecConfig.reinsertions``). Where O+ goes and the
+heights around it are in goal.py; the priors that turn estimates into beliefs in belief.py.
 """
 
 from __future__ import annotations
@@ -120,6 +121,9 @@ class ExecConfig:
     backoff_m: float = 0.01  # the reaction's first move, away from the contact (or back along the approach axis)
     wait_clear_s: float = 5.0  # a reaction that could not relieve the contact stands still this long for it to go
     retries: int = 1  # a part knocked off by a contact and seen standing on the table is picked again this often
+    # closed loop: a part stuck above its seat (it came down beside the hole or the shaft) is lifted clear, looked
+    # at again in the hand with its reference, realigned and inserted again this often before it is let go
+    reinsertions: int = 1
     protective_back_s: float = 0.5  # after the arm's protective stop, it goes back this long along its way
     insert: InsertConfig = field(default_factory=InsertConfig)
 
@@ -256,6 +260,15 @@ class Executor:
         b = self._align(proc, b)
         self._mark(out, "insert")
         res = self._insert(proc, b, out)
+        for _ in range(self.cfg.reinsertions if self.cfg.closed_loop else 0):
+            if res.status != "stuck":
+                break
+            out.retried.append(f"insertion stuck {1e3 * res.depth_left_m:.1f} mm above the seat: lifted clear, "
+                               "looked again, inserted again")
+            log.info("%s: %s", proc.target, out.retried[-1])
+            self._lift_clear(b)
+            b = self._align(proc, b)
+            res = self._insert(proc, b, out)
         self._mark(out, "release")
         self._release(proc, plan.release_width_m, b, res, out)
 
@@ -350,7 +363,8 @@ class Executor:
             pts = self._scene_points()
             plan = plan_grasp(P, proc.grasp_pose, T_b_part, T_b_goal,
                               mounted_near_goal(self.spec, proc, self.mounted, T_b_goal, b.seen), self.robot,
-                              floor_m=surface_beside(R, b.goal, P), scene_points=pts, turn_step_rad=turn_step)
+                              floor_m=surface_beside(R, b.goal, P), scene_points=pts, turn_step_rad=turn_step,
+                              camera_at=self._camera_at())
             if plan.reason:
                 raise ProcedureFailed(plan.reason)
             log.debug("grasp plan for %s (attempt %d): finger line turned %.0f°, TCP %.1f mm above its bottom, "
@@ -545,6 +559,18 @@ class Executor:
         if res.status == COLLISION:
             self._check(COLLISION, "insertion")
         return res
+
+    def _lift_clear(self, b: Belief) -> None:
+        """From a stuck insertion, holding the part: straight up the reference's axis until the TCP is where the
+        alignment leaves it (``b.approach_m`` above the seat), clear of what it stood on."""
+        servo = self.servo
+        servo.sync()
+        self.monitor.set_phase("align")
+        axis = b.T_base_ref[:3, 2]
+        h = float((servo.T_cmd[:3, 3] - b.tcp_pose(b.goal)[:3, 3]) @ axis)
+        T_up = servo.T_cmd.copy()
+        T_up[:3, 3] += max(0.0, b.approach_m - h) * axis
+        self._check(servo.line(T_up, self.cfg.final_speed_m_s), "the lift off a stuck insertion")
 
     def _release(self, proc, width_m: float, b: Belief, res: InsertResult, out: ProcedureOutcome) -> None:
         """Open to ``width_m``, retreat along the axis; closed loop: a gear seen high on its seat is pressed home."""
@@ -749,6 +775,11 @@ class Executor:
         self._check(self.servo.line(T_up, 2 * self.cfg.descend_speed_m_s), "the move to look again")
         self._check(self.servo.joint_move(T_home, self.cfg.transfer_s), "the move to look again")
         return True
+
+    def _camera_at(self) -> np.ndarray | None:
+        """The camera's position in the base frame (its calibration), if the observer has one."""
+        T = getattr(self.observer, "T_base_cam", None)
+        return None if T is None else np.asarray(T, float)[:3, 3]
 
     def _scene_points(self) -> np.ndarray | None:
         """The camera's points (base frame) from the observer's last frame, if it gives them."""

@@ -20,7 +20,13 @@ physical reason, using only the CAD models and the observed poses:
   height, the grasp moves up the part in 3 mm steps (the fingertips then pass over the neighbour);
 * pick clearance: the opened fingers must also come down where the camera sees nothing standing beside the
   part (distractors, other parts: without it, fingers coming down in clutter hit them at 40-127 N;
-  tests/reproduction/test_grasp.py::test_open_fingers_come_down_where_the_camera_sees_nothing_standing).
+  tests/reproduction/test_grasp.py::test_open_fingers_come_down_where_the_camera_sees_nothing_standing);
+* the camera's view at the goal: with the closing axis pointing at the camera, one finger and the palm's
+  180 mm length stand between the camera and the held part (a gear 25-30 % in view, a shaft 5-10 %: the
+  closed loop then has no view of it where it corrects the calibration's error). A finger line at least
+  ``VIEW_MIN_RAD`` from the camera's line of sight (on the table's plane) puts the fingers beside the part in
+  the image, the palm's 60 mm side towards the camera; it is preferred where one is clear
+  (test_grasp.py::test_the_finger_line_at_the_goal_keeps_the_held_part_in_the_cameras_view).
 """
 
 from __future__ import annotations
@@ -46,6 +52,9 @@ OPEN_MARGIN_M = 0.010  # pre-grasp opening beyond the part's width, per side (th
 RELEASE_MARGIN_M = 0.004  # opening to release it at the goal, per side (next to mounted neighbours)
 YAW_STEP_RAD = math.radians(5.0)  # gaps beside a mating gear are only ~15° wide for the fingers
 Z_STEP_M = 0.003  # grasp-height steps up the part when no finger line clears at the learned height
+# the finger line at the goal this far from the camera's line of sight (table plane) leaves the held part in view:
+# measured in hand at the goal, 10-15° gave 40-75 px of a shaft (442 on the table), 70° 267 px
+VIEW_MIN_RAD = math.radians(60.0)
 
 
 @dataclass(frozen=True)
@@ -178,7 +187,8 @@ def _free_of_points(T_part_tcp, width_m, robot_spec, pts_part: np.ndarray | None
 
 def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndarray, T_base_goal: np.ndarray,
                mounted: dict[str, np.ndarray], robot, floor_m: float = -math.inf,
-               scene_points: np.ndarray | None = None, turn_step_rad: float | None = None) -> GraspPlan:
+               scene_points: np.ndarray | None = None, turn_step_rad: float | None = None,
+               camera_at: np.ndarray | None = None) -> GraspPlan:
     """Executable grasp for ``target`` now at ``T_base_part``, to be put at ``T_base_goal``.
 
     ``mounted``: parts already assembled near the goal, as T_goal_part (their pose in the target's
@@ -191,7 +201,10 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
     goal (the mounted parts), a line clear at the pick is tried with the goal turned by ±1, ±2, … steps (a gear
     between two parts on the table, where every line its mounted neighbours left free at the goal ran into them;
     tests/reproduction/test_grasp.py::test_a_part_turned_at_the_goal_when_no_finger_line_is_clear_at_both_ends).
-    The plan's ``goal_turn_rad`` says by how much; T_goal_tcp is then T_goal @ Rz(turn) @ T_pt."""
+    The plan's ``goal_turn_rad`` says by how much; T_goal_tcp is then T_goal @ Rz(turn) @ T_pt.
+
+    ``camera_at`` (3,) base frame: the camera's position; finger lines that keep the held part in its view at the
+    goal (``VIEW_MIN_RAD``, module docstring) are tried first, every line after them."""
     shape = part_shape(target)
     spec = robot.spec
     width = 2.0 * shape.radius_m
@@ -216,26 +229,30 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
         n = int(math.floor(math.pi / turn_step_rad + 1e-9))
         turns += [s * i * turn_step_rad for i in range(1, n + 1) for s in (1, -1)]
     free: dict[tuple[float, int], bool] = {}
-    for turn in turns:  # the goal as planned first, for every finger line; then turned
+    passes = (True, False) if camera_at is not None else (False,)
+    for in_view, turn in ((v, t) for v in passes for t in turns):  # in view first; the goal as planned, then turned
         Rt = G.make_T(G.rot_z(turn), np.zeros(3))
+        last = not in_view
         for z_k, k in ((z, k) for z in heights for k in steps):
             yaw = yaw0 + k * YAW_STEP_RAD
             T_pt = _down_grasp(z_k, yaw)
+            if in_view and _view_angle(T_base_goal @ Rt @ T_pt, camera_at) < VIEW_MIN_RAD:
+                continue
             if (z_k, k) not in free:  # the pick does not depend on the turn at the goal
                 free[(z_k, k)] = _free_of_points(T_pt, width + 2 * OPEN_MARGIN_M, spec, pts)
             if not free[(z_k, k)]:
-                blocked["by what the camera sees around the part"] += turn == 0.0
+                blocked["by what the camera sees around the part"] += last and turn == 0.0
                 continue
             # clear both closed on the part and opened to release it at the goal
             if not (_fingers_clear(Rt @ T_pt, width, spec, mounted)
                     and _fingers_clear(Rt @ T_pt, width + 2 * RELEASE_MARGIN_M, spec, mounted)):
-                blocked["by the parts mounted at the goal"] += turn == 0.0
+                blocked["by the parts mounted at the goal"] += last and turn == 0.0
                 continue
             if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ Rt @ T_pt) is None:
                 # the gripper is symmetric: the same grasp turned by π about the approach axis
                 T_pt = T_pt @ G.make_T(G.rot_z(math.pi), np.zeros(3))
                 if robot.ik(T_base_part @ T_pt) is None or robot.ik(T_base_goal @ Rt @ T_pt) is None:
-                    blocked["out of reach at the part or the goal"] += turn == 0.0
+                    blocked["out of reach at the part or the goal"] += last and turn == 0.0
                     continue
             return GraspPlan(T_pt, width + 2 * OPEN_MARGIN_M, width, width + 2 * RELEASE_MARGIN_M, k * YAW_STEP_RAD,
                              goal_turn_rad=turn)
@@ -244,6 +261,17 @@ def plan_grasp(target: str, T_part_tcp_learned: np.ndarray, T_base_part: np.ndar
                      reason=f"no collision-free reachable grasp ({len(heights) * len(steps)} tried: {why}"
                             + (f"; turned at the goal by up to ±{len(turns) // 2} steps: none" if len(turns) > 1
                                else "") + ")")
+
+
+def _view_angle(T_base_tcp: np.ndarray, camera_at: np.ndarray) -> float:
+    """Angle (rad, 0..π/2) on the table's plane between the closing axis (Y_tcp) and the camera's line of sight to
+    the TCP: 0 puts a finger and the palm's long side between the camera and the part."""
+    y = T_base_tcp[:2, 1]
+    v = T_base_tcp[:2, 3] - np.asarray(camera_at, float)[:2]
+    ny, nv = np.linalg.norm(y), np.linalg.norm(v)
+    if ny < 1e-9 or nv < 1e-9:  # the approach is horizontal or the camera right above: the fingers do not hide it
+        return math.pi / 2
+    return math.acos(min(1.0, abs(float(y @ v)) / (ny * nv)))
 
 
 def plan_press(target: str, yaw: float, T_base_goal: np.ndarray, mounted: dict[str, np.ndarray],

@@ -286,6 +286,27 @@ def test_observe_refines_a_tilted_part_from_a_kinematic_hint(gear_scene):
     assert per.observe(rgb, depth, ["gear1"]) == {}  # no box and no hint: not found, nothing invented
 
 
+def test_a_prior_pose_mostly_hidden_is_found_only_when_its_visible_rest_confirms_it(gear_scene):
+    """A part in the gripper seen past the fingers: 80 % of it behind an occluder, a prior 3 mm off. The strip in
+    view confirms the fit (the occluded bar of a covered track): found, within 2 mm. The prior where the part is
+    not (it lies 4 cm away, the strip shows table): not found."""
+    s = gear_scene
+    T = table_pose(0.5, 0.0, 0.2)
+    rgb, depth, box, T_gt = s.render(T)
+    per = Perception(s.camera, detect=lambda rgb: [], parts=["gear1"])
+    assert "gear1" in per.observe(rgb, depth, ["gear1"], hints={"gear1": T_gt})  # seen before the grasp: its colours
+    rgb, depth = _cover(rgb, depth, box, 0.2)
+    hint = T_gt @ G.make_T(np.eye(3), [0.003, -0.002, 0.0])
+    obs = per.observe(rgb, depth, ["gear1"], hints={"gear1": hint})
+    t = per.trackers["gear1"]
+    assert t.visible < t.cfg.min_visible, t.visible  # mostly hidden: not the plain bar
+    assert "gear1" in obs, (t.quality, t.visible)
+    assert errors(obs["gear1"].T_cam_part, T_gt, "gear1")[0] < 2.0
+    rgb2, depth2, _, _ = s.render(table_pose(0.5, 0.04, 0.2))
+    rgb2, depth2 = _cover(rgb2, depth2, box, 0.2)
+    assert per.observe(rgb2, depth2, ["gear1"], hints={"gear1": hint}) == {}
+
+
 def _write_tum(folder, frames, camera, shift_depth_s=0.005):
     (folder / "rgb").mkdir(parents=True)
     (folder / "depth").mkdir()

@@ -104,6 +104,46 @@ def test_the_part_in_the_hand_is_averaged_only_near_where_it_was_seen(cell):
     np.testing.assert_allclose(ex._fuse("ref", B)[2, 3], 0.011)
 
 
+class _MisreadInHand(GroundTruthObserver):
+    """Sees the held shaft (the observations with a kinematic hint) 8 mm off until ``fixed`` (a view past the
+    fingers that misread it); everything else as it is."""
+
+    def __init__(self, cell):
+        super().__init__(cell)
+        self.fixed = False
+
+    def observe(self, labels, hints=None):
+        out = super().observe(labels, hints)
+        if not self.fixed and hints and "shaft1" in hints and "shaft1" in out:
+            out["shaft1"].T_base_part[:3, 3] += [0.008, 0.0, 0.0]
+        return out
+
+
+@pytest.mark.parametrize("reinsertions", [0, 1])
+def test_a_part_stuck_beside_its_hole_is_lifted_looked_at_again_and_inserted_again(cell, reinsertions):
+    """The held shaft is believed 8 mm from where it is: it comes down on the plate beside its hole, beyond the
+    spiral's reach, and is stuck. Lifted clear and seen right this time, it is realigned and seated; without the
+    second try it is let go beside the hole."""
+    obs = _MisreadInHand(cell)
+    ex = Executor(cell, obs, synthetic_skill(["shaft1"]), ExecConfig(reinsertions=reinsertions))
+    first = ex._insert
+
+    def insert_once_misread(*a, **k):
+        res = first(*a, **k)
+        obs.fixed = True
+        return res
+
+    ex._insert = insert_once_misread
+    out = ex.run_procedure(0)
+    cell.step_seconds(1.0)
+    score = score_procedure(cell, "shaft1", "baseplate")
+    if reinsertions:
+        assert out.status == "released" and score.success and not out.collision, (out, score)
+        assert len(out.retried) == 1 and "stuck" in out.retried[0]
+    else:
+        assert out.status == "failed" and "stuck" in out.reason and not score.success, (out, score)
+
+
 def test_shaft_goal_read_high_is_found_by_force(cell):
     """A shaft standing in its hole shows only its upper part: its learned goal height can be ~10 mm high (demo
     501: shaft2 +9.8 mm). Without the CAD refinement of the goal, the insertion finds the bottom by force below

@@ -159,3 +159,20 @@ def test_a_part_turned_at_the_goal_when_no_finger_line_is_clear_at_both_ends(rob
     y_goal = G.rot_z(plan.goal_turn_rad)[:2, :2] @ y  # at the goal: past gear0 with room for the fingers
     dist = abs(y_goal[0] * T_goal_gear0[1, 3] - y_goal[1] * T_goal_gear0[0, 3])
     assert dist > part_shape("gear0").radius_m - 0.5 * plan.width_m + FINGER_OUT_M
+
+
+def test_the_finger_line_at_the_goal_keeps_the_held_part_in_the_cameras_view(robot):
+    # the learned finger line points at the camera at the goal (a finger and the palm's length in front of the
+    # part): it is turned until the fingers are beside the part in the image; without a camera, kept
+    T_b_goal = G.make_T(np.eye(3), [0.5, 0.0, 0.012])
+    camera_at = np.array([1.2, 0.3, 0.6])
+    towards = math.atan2(*(camera_at[:2] - T_b_goal[:2, 3])[::-1])
+    T_b_part = G.make_T(np.eye(3), [0.45, 0.2, 0.0])
+    plan = plan_grasp("gear1", _learned(towards, 0.005), T_b_part, T_b_goal, {}, robot)
+    assert not plan.reason and plan.yaw_changed_rad == 0.0
+    seen = plan_grasp("gear1", _learned(towards, 0.005), T_b_part, T_b_goal, {}, robot, camera_at=camera_at)
+    assert not seen.reason
+    y = (T_b_goal @ G.make_T(G.rot_z(seen.goal_turn_rad), np.zeros(3)) @ seen.T_part_tcp)[:2, 1]
+    v = T_b_goal[:2, 3] - camera_at[:2]
+    angle = math.degrees(math.acos(abs(y @ v) / np.linalg.norm(y) / np.linalg.norm(v)))
+    assert 60.0 - 1e-6 <= angle < 65.0, angle  # the smallest turn that shows it

@@ -375,6 +375,14 @@ class PartTracker:
             if best is None or q > best[0]:
                 best = (q, T)
         self._polish(frame, best[1])
+        # A part in the gripper is mostly hidden behind the fingers and the palm (a gear held with its closing axis
+        # towards the camera: 25-30 % of its surface in view, fitted within 1-1.5 mm). It is found, as track() keeps
+        # a covered part, when what is in view confirms the fit with the occluded bar; below it (a shaft behind a
+        # finger: 0.7) it is not (tests/representation/test_tracker.py::
+        # test_a_prior_pose_mostly_hidden_is_found_only_when_its_visible_rest_confirms_it).
+        if cfg.occluded_min_visible <= self.visible < cfg.min_visible and self.quality >= cfg.occluded_valid_quality:
+            self.valid = True
+            self.R_last_valid = self.T[:3, :3].copy()
 
     def init_from_box(self, frame: Frame, box: np.ndarray, up_cam: np.ndarray,
                       rotations: tuple[np.ndarray, ...] = ()) -> bool:
