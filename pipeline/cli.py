@@ -61,8 +61,9 @@ def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
 
 def _ideal_cell(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--ideal-cell", action="store_true",
-                   help=f"simulate a perfect cell (the true camera pose in camera.json and, with a robot, the exact "
-                        f"wrist force); by default {what} (pipeline/sim/realism.py)")
+                   help=f"simulate a perfect cell (the true camera pose in camera.json, the rendered image as it is "
+                        f"and, with a robot, the exact wrist force); by default {what}, and the camera loses depth on "
+                        f"dark surfaces, its exposure drifts and its colours are noisy (pipeline/sim/realism.py)")
 
 
 def _force(p: argparse.ArgumentParser) -> None:
@@ -312,7 +313,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from pipeline.sim.record import RecordConfig, parse_order, print_summary, record
 
     cfg = RecordConfig(seed=args.seed, order=parse_order(args.order), layout=args.layout, person=args.person,
-                       camera=args.camera, **({"calibration": None} if args.ideal_cell else {}))
+                       camera=args.camera, **({"calibration": None, "image": None} if args.ideal_cell else {}))
     print_summary(record(args.out, cfg, force=args.force))
     return 0
 

@@ -56,7 +56,8 @@ def _skill(seed: int, ideal: bool = False):
     skill = CACHE / f"{name}_skill_{imitation_version()}"
     if not (demo / "camera.json").is_file():
         cfg = RecordConfig(seed=501 + seed)
-        record(demo, cfg if not ideal else dataclasses.replace(cfg, calibration=None), force=True, progress=False)
+        record(demo, cfg if not ideal else dataclasses.replace(cfg, calibration=None, image=None), force=True,
+               progress=False)
     if not (rep / "representation.npz").is_file():
         replay(demo, rep, force=True, progress=False)
     if not (skill / "skill.json").is_file():

@@ -52,8 +52,9 @@ OPTIONS: dict[str, tuple[BenchOption, ...]] = {
         BenchOption("workers", "EXEC_BENCH_WORKERS", int, _cores(), "cases run side by side, one process each"),
         _ray("EXEC_BENCH_RAY", "cases"),
         BenchOption("ideal_cell", "EXEC_BENCH_IDEAL_CELL", bool, False,
-                    "cases in a perfect cell (the true camera pose, the exact wrist force) instead of one with a "
-                    "calibration error and a real F/T sensor (pipeline/sim/realism.py)"),
+                    "cases in a perfect cell (the true camera pose, the exact wrist force, the rendered image) instead "
+                    "of one with a calibration error, a real F/T sensor and a real camera's image "
+                    "(pipeline/sim/realism.py)"),
     ),
     "safety": (
         BenchOption("seeds", "SAFETY_BENCH_SEEDS", int, 8, "layouts per phase the obstacle is put in"),

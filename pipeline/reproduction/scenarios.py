@@ -70,6 +70,7 @@ def build_case(seed: int, scenario: str = "general", camera: CameraConfig | None
     camera = camera or CameraConfig()
     T_base_cam = camera.to_json_dict()["T_base_cam"]  # the robot base is the world's origin in every case
     cell = Cell(CellConfig(camera=camera, seed=seed, calibration_error=real.calibration_error(seed, T_base_cam),
+                           image=real.image,
                            robot=RobotConfig(control_hz=CONTROL_HZ, ft_model=real.ft_model(seed))))
     layout = sample_layout(rng, "clutter" if scenario == "clutter" else "general")
     T_lift = G.make_T(np.eye(3), [0.0, 0.0, LIFT_OFF_TABLE_M])

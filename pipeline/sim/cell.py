@@ -33,6 +33,7 @@ from pipeline.product import check_part, load_assembly
 from pipeline.sim import camera as cam
 from pipeline.sim.bullet import get_base_T, load_urdf_at
 from pipeline.sim.camera import CameraConfig, RGBDFrame
+from pipeline.sim.realism import ImageModel
 from pipeline.sim.robot import RobotConfig, UR5Robot
 
 
@@ -62,6 +63,9 @@ class CellConfig:
     # the calibration's error E (4, 4, base frame; pipeline/sim/realism.py): camera.json holds E · the true pose,
     # the renderer uses the true one; None: a perfect calibration
     calibration_error: np.ndarray | None = None
+    # the real camera's image imperfections (dark-surface depth dropout, exposure drift, colour noise;
+    # pipeline/sim/realism.py), drawn from the seed; None: the rendered frame as it is
+    image: ImageModel | None = None
     gui: bool = False
 
     def __post_init__(self) -> None:
@@ -180,8 +184,14 @@ class Cell:
 
     # ------------------------------------------------------------------ camera
     def render(self, rng: np.random.Generator | None = None) -> RGBDFrame:
-        """Camera frame now; depth noise (if on) drawn from ``rng``, by default the cell's seeded one."""
-        return cam.render(self.client, self.cfg.camera, rng if rng is not None else self.rng)
+        """Camera frame now; depth noise (if on) and the image model's draws (``CellConfig.image``) from ``rng``, by
+        default the cell's seeded one."""
+        rng = rng if rng is not None else self.rng
+        frame = cam.render(self.client, self.cfg.camera, rng)
+        if self.cfg.image is None:
+            return frame
+        rgb, depth = self.cfg.image.apply(frame.rgb, frame.depth_m, self.t_s, self.cfg.seed, rng)
+        return RGBDFrame(rgb=rgb, depth_m=depth, seg=frame.seg)
 
     def camera_json(self) -> dict:
         """``camera.json`` of DESIGN.md for this cell as its calibration has it: T_base_cam relative to the robot

@@ -16,6 +16,12 @@
   The simulator renders from the true pose; only what the pipeline is told is wrong.
 - **Wrist F/T** (``ft``): the sensor model of ``pipeline/sim/ft_sensor.py`` (noise, a drifting zero, the tool's
   weight and inertia, saturation), seeded per cell.
+- **Image** (``ImageModel``): what a real RGB-D camera does to the rendered frame that a renderer does not. A
+  time-of-flight pixel is invalid when too little of its own light comes back: on dark surfaces (the gripper's
+  black fingers and palm, a dark part) a share of the depth pixels is missing, the more the darker (the rendered
+  colour's brightest channel stands in for the surface's reflectance). The colour camera's auto-exposure drifts
+  (a gain of up to ±``exposure_gain`` that changes over ``exposure_period_s``) and every pixel has sensor noise.
+  Not modelled: specular dropout on shiny metal (the CAD parts are matte here), motion blur.
 - Always on, ideal cell or not: the UR5's own protective stop (``RobotConfig.protective_stop``) and the depth
   camera's flying pixels and noise (``CameraConfig.depth_noise``).
 
@@ -68,20 +74,57 @@ class CalibrationError:
 
 
 @dataclass(frozen=True)
+class ImageModel:
+    """The real camera's image imperfections (module docstring), applied to each rendered frame.
+
+    Depth dropout: a pixel of reflectance r (0-1) is invalid with probability ``dark_dropout`` · (1 − r / ``dark_r``)
+    below ``dark_r``, never above it (the fingers, 0.15 bright: about half their pixels; the table, the parts: none).
+    Colour: gain 1 + ``exposure_gain`` · sin(2π t / ``exposure_period_s`` + φ) (φ from the seed), then Gaussian
+    noise of ``colour_noise`` levels per channel, rounded and clipped to 8 bits."""
+
+    dark_r: float = 0.3
+    dark_dropout: float = 0.8
+    exposure_gain: float = 0.12
+    exposure_period_s: float = 6.0
+    colour_noise: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (0 < self.dark_r <= 1 and 0 <= self.dark_dropout <= 1 and 0 <= self.exposure_gain < 1
+                and self.exposure_period_s > 0 and self.colour_noise >= 0):
+            raise ValueError("image model: need 0 < dark_r <= 1, 0 <= dark_dropout <= 1, 0 <= exposure_gain < 1, "
+                             "exposure_period_s > 0, colour_noise >= 0")
+
+    def apply(self, rgb: np.ndarray, depth_m: np.ndarray, t_s: float, seed: int,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb, depth_m) as the real camera gives them at time ``t_s`` of the cell of ``seed``; new arrays."""
+        r = rgb.max(axis=2).astype(np.float32) / np.float32(255.0)
+        p_drop = np.float32(self.dark_dropout) * np.clip(1.0 - r / np.float32(self.dark_r), 0.0, 1.0)
+        depth = np.where(rng.random(depth_m.shape, dtype=np.float32) < p_drop, np.float32(0.0), depth_m)
+        phase = 2 * math.pi * np.random.default_rng([int(seed), 6061]).uniform()
+        gain = 1.0 + self.exposure_gain * math.sin(2 * math.pi * t_s / self.exposure_period_s + phase)
+        noisy = rgb.astype(np.float32) * np.float32(gain)
+        if self.colour_noise > 0:
+            noisy += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(self.colour_noise)
+        return np.clip(np.rint(noisy), 0, 255).astype(np.uint8), depth.astype(np.float32, copy=False)
+
+
+@dataclass(frozen=True)
 class RealCell:
     """The imperfections a simulated cell has; ``None`` for one of them is its ideal."""
 
     calibration: CalibrationError | None = field(default_factory=CalibrationError)
     ft: FTSensorConfig | None = field(default_factory=FTSensorConfig)
+    image: ImageModel | None = field(default_factory=ImageModel)
 
     @classmethod
     def ideal(cls) -> RealCell:
-        """The perfect cell: the true camera pose in camera.json, the exact contact force at the wrist."""
-        return cls(calibration=None, ft=None)
+        """The perfect cell: the true camera pose in camera.json, the exact contact force at the wrist, the rendered
+        image as it is."""
+        return cls(calibration=None, ft=None, image=None)
 
     @property
     def is_ideal(self) -> bool:
-        return self.calibration is None and self.ft is None
+        return self.calibration is None and self.ft is None and self.image is None
 
     def ft_model(self, seed: int) -> FTSensorConfig | None:
         return None if self.ft is None else dataclasses.replace(self.ft, seed=int(seed))
@@ -93,7 +136,8 @@ class RealCell:
         return {"ideal": self.is_ideal,
                 "calibration": None if self.calibration is None else dataclasses.asdict(self.calibration),
                 "ft": None if self.ft is None else {k: v for k, v in dataclasses.asdict(self.ft).items()
-                                                    if k != "seed"}}
+                                                    if k != "seed"},
+                "image": None if self.image is None else dataclasses.asdict(self.image)}
 
 
 def calibration_error_size(T_believed: np.ndarray, T_true: np.ndarray,

@@ -34,7 +34,7 @@ from pipeline.sim.bullet import get_base_T, load_urdf_at
 from pipeline.sim.camera import CAMERAS, CameraConfig, camera_preset, disconnect, render, setup_renderer
 from pipeline.sim.demonstrator import Demonstrator, DemonstratorConfig
 from pipeline.sim.people import PERSON_NAMES, person
-from pipeline.sim.realism import CalibrationError, calibration_error_size
+from pipeline.sim.realism import CalibrationError, ImageModel, calibration_error_size
 from pipeline.sim.scene import Layout, add_distractor, sample_layout
 
 TABLE_RGBA = (0.78, 0.74, 0.68, 1.0)
@@ -57,6 +57,9 @@ class RecordConfig:
     # camera.json's T_base_cam as a calibration found it (pipeline/sim/realism.py; drawn from the seed); None: the
     # true pose (record --ideal-cell). The camera renders from the true pose either way.
     calibration: CalibrationError | None = field(default_factory=CalibrationError)
+    # the real camera's image imperfections (pipeline/sim/realism.py: dark-surface depth dropout, exposure drift,
+    # colour noise); None: the rendered frame as it is (record --ideal-cell)
+    image: ImageModel | None = field(default_factory=ImageModel)
 
     def __post_init__(self) -> None:
         if self.layout not in ("general", "clutter"):
@@ -200,6 +203,9 @@ def record(out: Path, cfg: RecordConfig, force: bool = False, progress: bool = T
                         break
                     demo.hand.place()
                     frame = render(client, cam, noise_rng if cfg.depth_noise else None)
+                    if cfg.image is not None:
+                        rgb, depth = cfg.image.apply(frame.rgb, frame.depth_m, i / cfg.fps, cfg.seed, noise_rng)
+                        frame = replace(frame, rgb=rgb, depth_m=depth)
                     pending.append(pool.submit(write_frame, tmp, i, frame.rgb, frame.depth_m, depth_scale))
                     T_world_part.append([get_base_T(ids[n], client) for n in PART_NAMES])
                     b, px = boxes_from_seg(frame.seg, uids)
