@@ -39,6 +39,7 @@ import numpy as np
 
 COLLISION_THRESHOLD_N = 10.0
 HARD_LIMIT_N = 15.0
+GRAVITY_BASE = np.array([0.0, 0.0, -9.81])  # m/s², the robot base frame (z up)
 
 
 def external_force(robot) -> np.ndarray:
@@ -138,6 +139,7 @@ class ForceMonitor:
         self._raw: np.ndarray | None = None  # the sensor's last reading as it came
         self._p_hist: list[np.ndarray] = []  # the TCP's last three measured positions (the tool's acceleration)
         self._inertia = np.zeros(3)  # the tool's inertial push in the sensor's last fresh sample (sensor frame)
+        self._R_tare: np.ndarray | None = None  # the sensor's orientation (base frame) at the last tare
         # the mass below the wrist sensor whose inertia its readings hold (0: a sensor that does not feel it)
         self.tool_mass_kg = float(getattr(robot, "tool_mass_kg", 0.0) or 0.0)
         self._q_before: np.ndarray | None = None  # … and one control period before it
@@ -167,7 +169,7 @@ class ForceMonitor:
         fresh = self._raw is None or not np.array_equal(raw, self._raw)
         self._raw = raw
         p_tcp = self.robot.fk(q)[:3, 3]
-        f = self._without_tool_inertia(raw, p_tcp, fresh)
+        f = self._without_tool_weight_turned(self._without_tool_inertia(raw, p_tcp, fresh))
         d = float(np.linalg.norm(f - self.f_ref))
         self.last_force_n, self.last_delta_n = f, d
         t = float(self.clock())
@@ -216,6 +218,18 @@ class ForceMonitor:
             self._inertia = self.tool_mass_kg * (self.robot.R_base_sensor().T @ a)
         return f + self._inertia
 
+    def _without_tool_weight_turned(self, f: np.ndarray) -> np.ndarray:
+        """The reading less what the tool's weight does when it turns: a tare zeroes the gripper's weight as the
+        sensor saw it then (``_R_tare``); tilted since, the same weight pulls along other sensor axes, m·g·sin θ
+        (1 kg tilted 10° to hold a part the camera sees leaning in the pads: 1.7 N, which the insertion's lateral
+        compliance followed to its 3 mm limit, beside the hole). The held part's own weight is not turned (0.2 kg
+        at most: 0.3 N at 10°). Pinned by
+        tests/sim/test_ft_sensor.py::test_a_tilted_tools_weight_is_no_contact_but_a_push_still_is."""
+        if self.tool_mass_kg <= 0 or self._R_tare is None:
+            return f
+        w = self.tool_mass_kg * GRAVITY_BASE
+        return f - (self.robot.R_base_sensor().T - self._R_tare.T) @ w
+
     def _stop(self, d: float, t: float, phase: str) -> None:
         """Stop the arm and the fingers, now; latch ``hit``. The arm is sent back to where it was one period
         before (at most a millimetre or so at the speeds here): held where the contact is, a stiff position-
@@ -262,6 +276,7 @@ class ForceMonitor:
             self._stop(self.last_delta_n, self._first_over, self.phase)
             return False
         self.robot.tare()
+        self._R_tare = self.robot.R_base_sensor() if self.tool_mass_kg > 0 else None
         self.f_ref = self.robot.wrist_force()
         self.last_delta_n, self.last_force_n = 0.0, self.f_ref
         self._over = 0

@@ -3,6 +3,8 @@ zero, tool load and range — and the 10 N watch on it, without false stops in m
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pybullet as p
 import pytest
@@ -108,6 +110,37 @@ def test_the_tools_inertia_is_no_contact_but_a_push_still_is():
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, 0.15, 0.05], physicsClientId=cell.client)
         p.createMultiBody(0, col, -1, (tip + [0.08, 0.0, 0.0]).tolist(), physicsClientId=cell.client)
         _servo_at(servo, r, T, 0.05, 2.0)
+        assert mon.hit
+    finally:
+        cell.close()
+
+
+def test_a_tilted_tools_weight_is_no_contact_but_a_push_still_is():
+    """Tared upright, the tool tilted 12° (to hold a part seen leaning in the pads upright over its seat): the 1 kg
+    gripper's weight now pulls 2 N along the sensor's side, which the watch takes out; a push on the fingers still
+    reads as one."""
+    cell = _cell(noise_n=(0.0, 0.0, 0.0), drift_n_per_sqrt_s=0.0)
+    try:
+        r = cell.robot
+        r.step_control(5)
+        mon = ForceMonitor(r, 10.0)
+        mon.rebase("transport")
+        servo = Servo(r, mon)
+        raw0 = r.wrist_force()
+        T0 = r.fk()
+        R = G.axis_angle_to_R([1.0, 0.0, 0.0], math.radians(12.0))
+        for k in range(1, 241):  # over 2 s, then held
+            T = T0.copy()
+            T[:3, :3] = G.axis_angle_to_R([1.0, 0.0, 0.0], math.radians(12.0) * min(1.0, k / 180)) @ T0[:3, :3]
+            servo.tick(T)
+        assert np.linalg.norm(r.wrist_force() - raw0) > 1.5  # the reading as it comes: the weight turned
+        assert mon.last_delta_n < 0.3 and not mon.hit, mon.last_delta_n
+        np.testing.assert_allclose(r.fk()[:3, :3], R @ T0[:3, :3], atol=0.01)
+        # a fixed wall beside the fingers, the arm driven into it: a contact all the same
+        tip = r.fk()[:3, 3]
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, 0.15, 0.05], physicsClientId=cell.client)
+        p.createMultiBody(0, col, -1, (tip + [0.08, 0.0, 0.0]).tolist(), physicsClientId=cell.client)
+        _servo_at(servo, r, r.fk(), 0.05, 2.0)
         assert mon.hit
     finally:
         cell.close()
