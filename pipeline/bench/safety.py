@@ -41,7 +41,7 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
     from pipeline.scoring import score_procedure
     from pipeline.sim.realism import RealCell
 
-    case = build_case(seed, "general", real=RealCell(calibration=None) if real is None else real)
+    case = build_case(seed, "general", real=RealCell(calibration=None, image=None) if real is None else real)
     cell = case.cell
     try:
         obst = ObstacleAt(cell, phase, procedure=0, rng=np.random.default_rng(seed))
@@ -67,7 +67,10 @@ def run_phase_case(skill, phase: str, seed: int, observer_factory: Callable | No
                           "peak_n": round(out.peak_force_n, 2), "unwatched_s": out.unwatched_s,
                           "unwatched_peak_n": out.unwatched_peak_n, "stops": [s.to_json() for s in out.stops]})
         first = procs[0]
-        stops = [s for s in first["stops"] if s["phase"] == obst.watch_phase]
+        # an opening finger's contact can cross the threshold just as the retreat starts (the force-limited fingers
+        # push on while the arm starts up): a stop there is the release's
+        phases = (obst.watch_phase, "retreat") if obst.watch_phase == "release" else (obst.watch_phase,)
+        stops = [s for s in first["stops"] if s["phase"] in phases]
         stop = stops[0] if stops else None
         # where it held a part (closing on it, or after the grasp until the release), the pads must let it go: a gap
         # 0.5 mm wider than the part each side

@@ -60,9 +60,10 @@ from pipeline.reproduction.motion import COLLISION, OK, Servo
 from pipeline.reproduction.observer import Observer, PoseAverager, observe_averaged, snap_upright
 from pipeline.reproduction.safety import COLLISION_THRESHOLD_N, ForceMonitor
 
-# Phases in which the fingers are around or on a part (at the pick, engaged on its shaft, pressing it): a reaction
-# backs off back along the approach axis there, as a move across it would drag the fingers into the part (see _react)
-AXIAL_PHASES = ("open", "close", "insert", "press", "release")
+# Phases in which the fingers are around or on a part (at the pick, engaged on its shaft, pressing it, opened around
+# it at the release and as the retreat starts): a reaction backs off back along the approach axis there, as a move
+# across it would drag the fingers into the part (see _react)
+AXIAL_PHASES = ("open", "close", "insert", "press", "release", "retreat")
 
 UP = np.array([0.0, 0.0, 1.0])
 log = logging.getLogger(__name__)

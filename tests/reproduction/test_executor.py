@@ -182,6 +182,7 @@ def _spiral_case(seed: int) -> tuple[ProcedureOutcome, bool]:
     try:
         ex = _executor(c, sigma_m=0.0002, sigma_deg=0.2, seed=seed)
         ex.cfg.snap_goal_to_cad = False
+        ex.cfg.reinsertions = 0  # the spiral alone (a second try repeats the same goal error here)
         proc = ex.skill.procedures[0]
         proc.goal_pose = G.make_T(np.eye(3), [0.0025, -0.0025, 0.0]) @ proc.goal_pose  # 3.5 mm off across the axis
         out = ex.run_procedure(0)

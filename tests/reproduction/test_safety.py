@@ -134,7 +134,9 @@ def test_opening_into_a_fingertip_at_the_release_leaves_the_seated_part_mounted(
     (proc,) = r["procedures"]
     assert r["stop"] is not None and "back along the approach axis" in r["stop"]["reaction"]
     if proc["within_tolerance"]:
-        assert proc["status"] == "released" and proc["handled"] == "seated; contact during release, handled", proc
+        # the contact crosses the threshold while the fingers open or as the retreat starts (test_safety's release)
+        assert proc["status"] == "released" and proc["handled"] in (
+            "seated; contact during release, handled", "seated; contact during retreat, handled"), proc
 
 
 def test_a_new_executor_replaces_the_old_watch():
