@@ -79,6 +79,16 @@ def test_the_tool_weighs_on_the_sensor_and_pushes_with_its_inertia():
         cell.close()
 
 
+def _watched_without_noise():
+    """A cell whose sensor has neither noise nor drift, its watch tared at rest: (cell, robot, watch, servo)."""
+    cell = _cell(noise_n=(0.0, 0.0, 0.0), drift_n_per_sqrt_s=0.0)
+    r = cell.robot
+    r.step_control(5)
+    mon = ForceMonitor(r, 10.0)
+    mon.rebase("transport")
+    return cell, r, mon, Servo(r, mon)
+
+
 def _servo_at(servo, r, T0, v_m_s: float, seconds: float):
     """Targets along +x of the base at ``v_m_s``, one per control period, then held: an abrupt stop."""
     for k in range(int(seconds / r.dt)):
@@ -91,13 +101,8 @@ def _servo_at(servo, r, T0, v_m_s: float, seconds: float):
 def test_the_tools_inertia_is_no_contact_but_a_push_still_is():
     """An arm stopped dead from 0.4 m/s brakes at well over 10 m/s²: the 1 kg gripper's inertia alone reads more
     than the 10 N threshold, which the watch takes out; driven slowly into a box, the gripper still stops on it."""
-    cell = _cell(noise_n=(0.0, 0.0, 0.0), drift_n_per_sqrt_s=0.0)
+    cell, r, mon, servo = _watched_without_noise()
     try:
-        r = cell.robot
-        r.step_control(5)
-        mon = ForceMonitor(r, 10.0)
-        mon.rebase("transport")
-        servo = Servo(r, mon)
         raw = []
         r.add_control_hook(lambda: raw.append(r.wrist_force()))
         T = _servo_at(servo, r, r.fk(), 0.4, 0.4)
@@ -119,13 +124,8 @@ def test_a_tilted_tools_weight_is_no_contact_but_a_push_still_is():
     """Tared upright, the tool tilted 12° (to hold a part seen leaning in the pads upright over its seat): the 1 kg
     gripper's weight now pulls 2 N along the sensor's side, which the watch takes out; a push on the fingers still
     reads as one."""
-    cell = _cell(noise_n=(0.0, 0.0, 0.0), drift_n_per_sqrt_s=0.0)
+    cell, r, mon, servo = _watched_without_noise()
     try:
-        r = cell.robot
-        r.step_control(5)
-        mon = ForceMonitor(r, 10.0)
-        mon.rebase("transport")
-        servo = Servo(r, mon)
         raw0 = r.wrist_force()
         T0 = r.fk()
         R = G.axis_angle_to_R([1.0, 0.0, 0.0], math.radians(12.0))
