@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation, Slerp
 
 _EPS = 1e-12
+GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s², in a frame with z up (the robot base, the world)
 
 
 # --------------------------------------------------------------------------- SE(3)

@@ -37,9 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline import geometry as G
+
 COLLISION_THRESHOLD_N = 10.0
 HARD_LIMIT_N = 15.0
-GRAVITY_BASE = np.array([0.0, 0.0, -9.81])  # m/s², the robot base frame (z up)
 
 
 def external_force(robot) -> np.ndarray:
@@ -169,7 +170,8 @@ class ForceMonitor:
         fresh = self._raw is None or not np.array_equal(raw, self._raw)
         self._raw = raw
         p_tcp = self.robot.fk(q)[:3, 3]
-        f = self._without_tool_weight_turned(self._without_tool_inertia(raw, p_tcp, fresh))
+        R = self.robot.R_base_sensor() if self.tool_mass_kg > 0 else None  # the sensor's turn (a tool it feels)
+        f = self._without_tool_weight_turned(self._without_tool_inertia(raw, p_tcp, fresh, R), R)
         d = float(np.linalg.norm(f - self.f_ref))
         self.last_force_n, self.last_delta_n = f, d
         t = float(self.clock())
@@ -200,7 +202,8 @@ class ForceMonitor:
         if d > base + self.hard_limit_n or self._over >= self.confirm:
             self._stop(d, t, phase)
 
-    def _without_tool_inertia(self, f: np.ndarray, p_tcp: np.ndarray, fresh: bool) -> np.ndarray:
+    def _without_tool_inertia(self, f: np.ndarray, p_tcp: np.ndarray, fresh: bool,
+                              R_base_sensor: np.ndarray | None) -> np.ndarray:
         """The reading less the tool's inertia: a sensor on the flange feels the mass below it (``tool_mass_kg``,
         the gripper) push with −m·a as the arm accelerates (1 kg braking at 10 m/s² reads 10 N). ``a`` is the
         TCP's acceleration from its last three measured positions (one control period apart), taken when the
@@ -211,24 +214,23 @@ class ForceMonitor:
         h.append(np.asarray(p_tcp, float))
         if len(h) > 3:
             h.pop(0)
-        if self.tool_mass_kg <= 0 or len(h) < 3:
+        if R_base_sensor is None or len(h) < 3:
             return f
         if fresh:
             a = (h[2] - 2 * h[1] + h[0]) / self.robot.dt ** 2
-            self._inertia = self.tool_mass_kg * (self.robot.R_base_sensor().T @ a)
+            self._inertia = self.tool_mass_kg * (R_base_sensor.T @ a)
         return f + self._inertia
 
-    def _without_tool_weight_turned(self, f: np.ndarray) -> np.ndarray:
+    def _without_tool_weight_turned(self, f: np.ndarray, R_base_sensor: np.ndarray | None) -> np.ndarray:
         """The reading less what the tool's weight does when it turns: a tare zeroes the gripper's weight as the
         sensor saw it then (``_R_tare``); tilted since, the same weight pulls along other sensor axes, m·g·sin θ
         (1 kg tilted 10° to hold a part the camera sees leaning in the pads: 1.7 N, which the insertion's lateral
         compliance followed to its 3 mm limit, beside the hole). The held part's own weight is not turned (0.2 kg
         at most: 0.3 N at 10°). Pinned by
         tests/sim/test_ft_sensor.py::test_a_tilted_tools_weight_is_no_contact_but_a_push_still_is."""
-        if self.tool_mass_kg <= 0 or self._R_tare is None:
+        if R_base_sensor is None or self._R_tare is None:
             return f
-        w = self.tool_mass_kg * GRAVITY_BASE
-        return f - (self.robot.R_base_sensor().T - self._R_tare.T) @ w
+        return f - (R_base_sensor.T - self._R_tare.T) @ (self.tool_mass_kg * G.GRAVITY)
 
     def _stop(self, d: float, t: float, phase: str) -> None:
         """Stop the arm and the fingers, now; latch ``hit``. The arm is sent back to where it was one period

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GRAVITY = np.array([0.0, 0.0, -9.81])
+from pipeline import geometry as G
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class FTSensor:
         dt = max(0.0, t_s - self._t_bias)
         self.bias = self.bias + self.rng.normal(0.0, cfg.drift_n_per_sqrt_s * math.sqrt(dt), 3)
         self._t_bias = t_s
-        f_world = np.asarray(f_contacts_world, float) + self.mass * (GRAVITY - np.asarray(a_tool_world, float))
+        f_world = np.asarray(f_contacts_world, float) + self.mass * (G.GRAVITY - np.asarray(a_tool_world, float))
         f = np.asarray(R_world_sensor, float).T @ f_world + self.bias + self.rng.normal(0.0, 1.0, 3) * cfg.noise_n
         self._sample = np.clip(f, -cfg.saturation_n, cfg.saturation_n)
         return self._sample.copy()

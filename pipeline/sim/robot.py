@@ -50,7 +50,6 @@ __all__ = ["ROBOT_DIR", "RobotSpec", "dh_fk", "ik_flange_all", "load_spec", "nea
            "RobotConfig", "MotionResult"]  # kinematics re-exported: robot API users import them from here
 
 FT_SOURCES = ("contacts", "joint_sensor")
-GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
 
@@ -480,8 +479,8 @@ class UR5Robot(ArmKinematics):
         for link in self.gripper_links:
             m = p.getDynamicsInfo(self.body, link, physicsClientId=self.client)[0]
             com = np.asarray(p.getLinkState(self.body, link, physicsClientId=self.client)[0])
-            weight += m * GRAVITY
-            t_weight += np.cross(com - o, m * GRAVITY)
+            weight += m * G.GRAVITY
+            t_weight += np.cross(com - o, m * G.GRAVITY)
         # Measured: the reaction is the parent's push on the child in the child frame, torque about
         # the child's centre of mass (gripper_base's, here).
         com_s = np.asarray(p.getLinkState(self.body, self.ft_joint, physicsClientId=self.client)[0])
